@@ -1,0 +1,167 @@
+"""``oracle``: antipodal grasps on the TRUE object meshes (privileged simulator state).
+
+The oracle reads the simulator's ground-truth meshes and poses through
+``ZeroGraspPickEnv.privileged_objects()``, which no real robot has. It exists to measure the
+execution stack (IK, trajectories, physics) alone: its failures are failures of execution,
+not of perception.
+
+Algorithm: sample surface points of every remaining object; cast a ray inwards along the
+negated normal to find the opposite surface; keep antipodal pairs (both normals within the
+friction cone of the closing line, width below the hand's opening); for each pair try
+approach directions perpendicular to the closing line, preferring top-down ones; reject
+grasps whose hand boxes hold points of any object or dip into the table; rank by
+(top-down-ness, antipodality, closeness to the centre of mass); return the best one that IK
+can reach (grasp and pre-grasp).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+
+from zerograsp_env.grasp import Grasp
+from zerograsp_env.ik import PandaIK
+
+from .base import PolicyOutput, register_policy
+from .gripper_collision import check_grasps
+
+__all__ = ["OracleConfig", "OraclePolicy"]
+
+
+@dataclass(frozen=True)
+class OracleConfig:
+    """Oracle sampling parameters.
+
+    Attributes:
+        surface_samples: Surface points sampled per object for antipodal pairs.
+        collision_points: Points sampled per object for the collision check.
+        friction_coefficient: Antipodal test: both normals within atan(mu) of the closing line.
+        max_width_m: Widest object span accepted [m] (the hand opens to 0.08 m).
+        width_margin_m: Opening beyond the measured span for the collision check [m].
+        approach_angles: Approach directions tried per antipodal pair.
+        max_candidates: Best-scored candidates kept for the collision check.
+        max_ik_checks: Candidates checked with IK (best first) before giving up.
+        pregrasp_distance_m: Distance of the pre-grasp back along the approach [m].
+    """
+
+    surface_samples: int = 150
+    collision_points: int = 1500
+    friction_coefficient: float = 0.4
+    max_width_m: float = 0.07
+    width_margin_m: float = 0.012
+    approach_angles: int = 7
+    max_candidates: int = 400
+    max_ik_checks: int = 30
+    pregrasp_distance_m: float = 0.10
+
+
+class OraclePolicy:
+    """Privileged antipodal grasp sampler; see the module docstring.
+
+    Args:
+        privileged_objects: Callable returning ``ZeroGraspPickEnv.privileged_objects()``.
+        config: Sampling parameters.
+        seed: Seed of the sampling.
+    """
+
+    name = "oracle"
+
+    def __init__(self, privileged_objects, config: OracleConfig = OracleConfig(), seed: int = 0):
+        self._privileged = privileged_objects
+        self.config = config
+        self.ik = PandaIK()
+        self.reset(seed)
+
+    def reset(self, seed: int | None = None) -> None:
+        self._rng = np.random.default_rng(0 if seed is None else seed)
+
+    def act(self, obs: dict) -> PolicyOutput:
+        cfg = self.config
+        objects = self._privileged()
+        meshes = []
+        for o in objects:
+            m = trimesh.Trimesh(o.asset.vertices_m, o.asset.faces, process=False)
+            m.apply_transform(o.T_world_object)
+            meshes.append(m)
+        scene_pts = np.concatenate(
+            [trimesh.sample.sample_surface(m, cfg.collision_points, seed=int(self._rng.integers(1 << 31)))[0] for m in meshes]
+        ) if meshes else np.zeros((0, 3))
+
+        cand_pos, cand_rot, cand_w, cand_score = [], [], [], []
+        for obj, mesh in zip(objects, meshes):
+            p, r, w, s = self._object_candidates(mesh, obj.T_world_object[:3, 3])
+            cand_pos += p
+            cand_rot += r
+            cand_w += w
+            cand_score += s
+        if not cand_pos:
+            return PolicyOutput(None, points_world_m=scene_pts)
+        P, R, W, S = np.array(cand_pos), np.array(cand_rot), np.array(cand_w), np.array(cand_score)
+        order = np.argsort(-S, kind="stable")[: cfg.max_candidates]
+        P, R, W, S = P[order], R[order], W[order], S[order]
+        coll = check_grasps(P, R, np.minimum(W + cfg.width_margin_m, 0.08), scene_pts, min_points_between_fingers=1)
+        rejected = [(Grasp(P[i], R[i], float(W[i]), float(S[i])), "collision") for i in np.nonzero(coll.collides)[0][:30]]
+        free = np.nonzero(~coll.collides & ~coll.empty)[0]
+        candidates = [Grasp(P[i], R[i], float(min(W[i] + cfg.width_margin_m, 0.08)), float(S[i])) for i in free]
+        q_seed = np.asarray(obs["robot_qpos"])[:7]
+        chosen = None
+        for g in candidates[: cfg.max_ik_checks]:
+            T = g.tcp_pose_matrix()
+            T_pre = T.copy()
+            T_pre[:3, 3] -= cfg.pregrasp_distance_m * g.approach_world
+            pre = self.ik.solve(T_pre, q_seed_rad=q_seed, rng=self._rng, num_seeds=4)
+            if pre.success and self.ik.solve_local(T, pre.q_rad).success:
+                chosen = g
+                break
+            rejected.append((g, "ik_unreachable"))
+        return PolicyOutput(chosen, candidates=candidates[:50], rejected=rejected, points_world_m=scene_pts)
+
+    def _object_candidates(self, mesh: trimesh.Trimesh, com_world: np.ndarray):
+        cfg = self.config
+        pts, face_idx = trimesh.sample.sample_surface(mesh, cfg.surface_samples, seed=int(self._rng.integers(1 << 31)))
+        normals = mesh.face_normals[face_idx]
+        origins = pts - normals * 1e-4
+        locs, ray_idx, tri_idx = mesh.ray.intersects_location(origins, -normals, multiple_hits=False)
+        cos_cone = np.cos(np.arctan(cfg.friction_coefficient))
+        out_p, out_r, out_w, out_s = [], [], [], []
+        for loc, ri, ti in zip(locs, ray_idx, tri_idx):
+            p = pts[ri]
+            span = loc - p
+            width = float(np.linalg.norm(span))
+            if not 0.004 < width < cfg.max_width_m:
+                continue
+            y = span / width
+            n1, n2 = normals[ri], mesh.face_normals[ti]
+            antipodal = min(-n1 @ y, n2 @ y)
+            if antipodal < cos_cone:
+                continue
+            center = 0.5 * (p + loc)
+            # approaches perpendicular to y; the most top-down one first
+            down = np.array([0.0, 0.0, -1.0])
+            a0 = down - (down @ y) * y
+            if np.linalg.norm(a0) < 1e-3:
+                continue  # closing line vertical: no top-down approach
+            a0 /= np.linalg.norm(a0)
+            b0 = np.cross(y, a0)
+            for k in range(cfg.approach_angles):
+                ang = (k - cfg.approach_angles // 2) * (np.pi / cfg.approach_angles) * 0.9
+                x = np.cos(ang) * a0 + np.sin(ang) * b0
+                if x[2] > -0.2:  # approach must point downwards
+                    continue
+                R = np.column_stack([x, y, np.cross(x, y)])
+                topdown = -x[2]
+                centred = np.exp(-np.linalg.norm(center - com_world) / 0.02)
+                out_p.append(center)
+                out_r.append(R)
+                out_w.append(width)
+                out_s.append(topdown + 0.5 * antipodal + 0.3 * centred)
+        return out_p, out_r, out_w, out_s
+
+
+def _make(env) -> OraclePolicy:
+    return OraclePolicy(env.unwrapped.privileged_objects)
+
+
+register_policy("oracle", _make)

@@ -1,0 +1,63 @@
+"""Content-hash cache for expensive derived assets (converted meshes, convex decompositions).
+
+The cache lives in a user cache directory, never in the source tree:
+``$ZEROGRASP_CACHE`` if set, else ``$XDG_CACHE_HOME/zerograsp``, else ``~/.cache/zerograsp``.
+Entries are keyed by a SHA-256 of their inputs, so a changed input can never hit a stale entry.
+Writes are atomic (temporary file + rename), so parallel workers can share the cache.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from pathlib import Path
+
+__all__ = ["cache_dir", "content_hash", "atomic_write_bytes"]
+
+
+def cache_dir(kind: str) -> Path:
+    """Return (and create) the cache sub-directory for one kind of asset.
+
+    Args:
+        kind: Sub-directory name, e.g. ``"coacd"`` or ``"panda"``.
+
+    Returns:
+        Absolute path of an existing directory.
+    """
+    root = os.environ.get("ZEROGRASP_CACHE")
+    if root is None:
+        xdg = os.environ.get("XDG_CACHE_HOME")
+        base = Path(xdg) if xdg else Path.home() / ".cache"
+        root_path = base / "zerograsp"
+    else:
+        root_path = Path(root)
+    path = root_path / kind
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def content_hash(*parts: bytes | str | float | int) -> str:
+    """SHA-256 hex digest (first 24 characters) of the given parts, in order.
+
+    Strings and numbers are encoded with their ``repr`` so that ``1`` and ``"1"`` differ.
+    """
+    h = hashlib.sha256()
+    for part in parts:
+        data = part if isinstance(part, bytes) else repr(part).encode()
+        h.update(len(data).to_bytes(8, "little"))
+        h.update(data)
+    return h.hexdigest()[:24]
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (readers see the old file or the whole new one)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

@@ -1,0 +1,80 @@
+"""Where the objects of a scene come from: the built-in set or a folder of mesh files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .builtin_objects import builtin_object_assets
+from .errors import ZeroGraspError
+from .objects import ObjectAsset, ObjectLoadConfig, find_mesh_files, load_object_asset, object_names_for_files
+
+__all__ = ["ObjectPool"]
+
+
+class ObjectPool:
+    """A set of candidate objects a scene draws from.
+
+    Args:
+        object_dir: Folder searched recursively for mesh files (one file = one object); None
+            for the built-in set.
+        config: Scale mode, size range and density for mesh files.
+
+    Files are converted lazily (and CoACD results cached on disk), so a large folder costs only
+    what the scenes use.
+    """
+
+    def __init__(self, object_dir: str | Path | None = None, config: ObjectLoadConfig = ObjectLoadConfig()):
+        self.config = config
+        self._cache: dict[tuple[int, float | None], ObjectAsset] = {}
+        if object_dir is None:
+            self._builtin = builtin_object_assets()
+            self._files: list[Path] = []
+            self.names = [a.name for a in self._builtin]
+        else:
+            self._builtin = []
+            self._files = find_mesh_files(object_dir)
+            self.names = object_names_for_files(self._files)
+        if not self.names:
+            raise ZeroGraspError(f"no objects found in {object_dir!r}")
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def sample(self, n: int, rng: np.random.Generator) -> list[ObjectAsset]:
+        """Draw ``n`` objects (without replacement while the pool is large enough)."""
+        replace = n > len(self)
+        idx = rng.choice(len(self), size=n, replace=replace)
+        out = []
+        for i in idx:
+            size = None
+            if self._files and self.config.scale == "normalize":
+                size = float(rng.uniform(*self.config.size_range_m))
+            out.append(self.get(int(i), size))
+        if replace:  # keep names unique within a scene
+            seen: dict[str, int] = {}
+            renamed = []
+            for a in out:
+                k = seen.get(a.name, 0)
+                seen[a.name] = k + 1
+                renamed.append(a if k == 0 else _renamed(a, f"{a.name}#{k + 1}"))
+            out = renamed
+        return out
+
+    def get(self, index: int, target_size_m: float | None = None) -> ObjectAsset:
+        """Object ``index`` of the pool (converted on first use)."""
+        if self._builtin:
+            return self._builtin[index]
+        key = (index, None if target_size_m is None else round(target_size_m, 6))
+        if key not in self._cache:
+            self._cache[key] = load_object_asset(
+                self._files[index], self.config, target_size_m=target_size_m, name=self.names[index]
+            )
+        return self._cache[key]
+
+
+def _renamed(asset: ObjectAsset, name: str) -> ObjectAsset:
+    import dataclasses
+
+    return dataclasses.replace(asset, name=name)

@@ -1,0 +1,312 @@
+"""``ZeroGraspPick-v0``: pick every object of a cluttered table with a Franka Panda."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from .camera import CameraConfig, CameraRenderer, DepthNoiseConfig, apply_depth_noise, cam_to_world_opencv
+from .clutter import ClutterConfig, drop_and_settle
+from .errors import PhysicsError, ZeroGraspError
+from .executor import ExecutionConfig, ExecutionResult, GraspExecutor
+from .grasp import ACTION_SIZE, MAX_WIDTH_M, Grasp, invalid_action_reason
+from .ik import PandaIK
+from .object_pool import ObjectPool
+from .objects import ObjectAsset, ObjectLoadConfig
+from .protocol import PickProtocol
+from .scene import CAMERA_NAME, CellLayout
+from .simulation import CellSimulation
+
+__all__ = ["ZeroGraspPickEnv", "PrivilegedObject"]
+
+
+@dataclass(frozen=True)
+class PrivilegedObject:
+    """Simulator ground truth of one remaining object (for the oracle only).
+
+    Attributes:
+        label: Segmentation label (1..N).
+        name: Object name.
+        asset: Its mesh (object frame, origin at the centre of mass).
+        T_world_object: (4, 4) pose in the world frame [m].
+    """
+
+    label: int
+    name: str
+    asset: ObjectAsset
+    T_world_object: np.ndarray
+
+
+class ZeroGraspPickEnv(gym.Env):
+    """A Franka Panda picks objects from clutter into a bin; one step = one grasp attempt.
+
+    ## Description
+    A table with a pick area, a drop bin beside it, and one fixed RGB-D camera (RealSense
+    D435-like, 640x480) looking at the pick area. ``reset`` drops ``num_objects`` objects into
+    the pick area and lets them settle; each ``step`` executes one grasp with Pinocchio IK and
+    ruckig trajectories on position-servoed joints: pre-grasp 10 cm back along the approach,
+    straight-line approach, close (grip force <= 70 N), lift 20 cm, carry to the bin, release,
+    return home. World frame: origin at the robot base, z up, table top at z = 0.
+
+    ## Action Space
+    ``Box(8)`` float32: one grasp, see :mod:`zerograsp_env.grasp`.
+
+    | index | meaning | unit |
+    |-------|---------|------|
+    | 0-2 | grasp position = centre between the finger pads, world frame | m |
+    | 3-6 | gripper orientation quaternion (w, x, y, z), GraspNet convention: x approach, y closing | - |
+    | 7 | finger opening for the approach, in [0, 0.08] | m |
+
+    Use :meth:`Grasp.to_action`, :func:`action_from_pose` or
+    :func:`actions_from_graspnet_array` to build actions. An invalid action (NaN/Inf, quaternion
+    norm off 1 by more than 1e-3, width outside [0, 0.08] m) does not raise: the attempt fails
+    with ``invalid_action`` and nothing moves.
+
+    ## Observation Space
+    ``Dict``:
+
+    | key | shape, dtype | unit / meaning |
+    |-----|--------------|----------------|
+    | rgb | (H, W, 3) uint8 | colour image |
+    | depth | (H, W) float32 | z-depth in m, 0 = no return |
+    | segmentation | (H, W) int32 | 0 background, 1..N objects (labels fixed per episode) |
+    | intrinsics | (3, 3) float64 | pinhole K, px |
+    | cam_to_world | (4, 4) float64 | camera pose, OpenCV axes (x right, y down, z forward), m |
+    | robot_qpos | (9,) float64 | 7 arm joints (rad), 2 finger joints (m) |
+
+    ## Rewards
+    1 for every object that ends in the drop bin during the step.
+
+    ## Episode End
+    Terminates when no object is left: an object is removed once it is in the bin or after
+    ``max_attempts_per_object`` failed attempts (3, as in the paper's robot protocol).
+    Registration adds a ``TimeLimit`` of 40 steps.
+
+    Every attempt is attributed to the remaining object whose surface is nearest to the grasp
+    position (to the one with the fewest attempts if the position is not finite). Success =
+    that object ends in the drop bin (not merely held after the lift). ``info["attempt"]``
+    describes the step's attempt (object, attempt number, success, failure reason from
+    :data:`zerograsp_env.executor.FAILURE_REASONS`), ``info["attempt_log"]`` all attempts so
+    far, ``info["objects"]`` the per-object records.
+
+    ## Arguments
+    | argument | default | meaning |
+    |----------|---------|---------|
+    | num_objects | (3, 4) | objects per scene, an int or an inclusive (min, max) range |
+    | object_dir | None | folder of mesh files (OBJ/STL/PLY/GLB/GLTF) instead of the built-in set |
+    | object_scale | "keep" | "keep" (metric meshes) or "normalize" (arbitrary units) |
+    | object_size_range_m | (0.05, 0.15) | longest extent drawn per object with "normalize" |
+    | object_density_kg_m3 | 400 | density for the mass and inertia |
+    | max_attempts_per_object | 3 | attempts before an object is removed |
+    | depth_noise | False | stereo-like depth noise (:class:`DepthNoiseConfig`) |
+    | width, height | 640, 480 | image size (the focal length scales with the width) |
+    | render_mode | None | "rgb_array": ``render()`` returns the camera's colour image |
+
+    ## Version History
+    * v0: initial version.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+
+    def __init__(
+        self,
+        num_objects: int | tuple[int, int] = (3, 4),
+        object_dir: str | Path | None = None,
+        object_scale: str = "keep",
+        object_size_range_m: tuple[float, float] = (0.05, 0.15),
+        object_density_kg_m3: float = 400.0,
+        max_attempts_per_object: int = 3,
+        depth_noise: bool = False,
+        width: int = 640,
+        height: int = 480,
+        render_mode: str | None = None,
+    ):
+        lo, hi = (num_objects, num_objects) if np.isscalar(num_objects) else tuple(num_objects)
+        if not 1 <= int(lo) <= int(hi) <= 12:
+            raise ZeroGraspError(f"num_objects must be an int or (min, max) within 1..12, got {num_objects!r}")
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ZeroGraspError(
+                f"unknown render_mode {render_mode!r}; valid: {[None, *self.metadata['render_modes']]}"
+            )
+        self.num_objects_range = (int(lo), int(hi))
+        self.render_mode = render_mode
+        self.max_attempts_per_object = int(max_attempts_per_object)
+        self.depth_noise = DepthNoiseConfig() if depth_noise else None
+        camera = CameraConfig(width=width, height=height, focal_px=615.0 * width / 640.0)
+        self.layout = CellLayout(camera=camera)
+        self.pool = ObjectPool(
+            object_dir,
+            ObjectLoadConfig(
+                scale=object_scale, size_range_m=tuple(object_size_range_m), density_kg_m3=object_density_kg_m3
+            ),
+        )
+        self.ik = PandaIK()
+        self.executor = GraspExecutor(self.ik, ExecutionConfig())
+        self.clutter = ClutterConfig()
+
+        H, W = height, width
+        self.observation_space = spaces.Dict(
+            {
+                "rgb": spaces.Box(0, 255, (H, W, 3), np.uint8),
+                "depth": spaces.Box(0.0, np.inf, (H, W), np.float32),
+                "segmentation": spaces.Box(0, hi, (H, W), np.int32),
+                "intrinsics": spaces.Box(-np.inf, np.inf, (3, 3), np.float64),
+                "cam_to_world": spaces.Box(-np.inf, np.inf, (4, 4), np.float64),
+                "robot_qpos": spaces.Box(-np.inf, np.inf, (9,), np.float64),
+            }
+        )
+        low = np.array([-1.5, -1.5, -0.5, -1, -1, -1, -1, 0.0], dtype=np.float32)
+        high = np.array([1.5, 1.5, 1.5, 1, 1, 1, 1, MAX_WIDTH_M], dtype=np.float32)
+        self.action_space = spaces.Box(low, high, (ACTION_SIZE,), np.float32)
+
+        self.sim: CellSimulation | None = None
+        self._renderer: CameraRenderer | None = None
+        self.protocol: PickProtocol | None = None
+        self.last_execution: ExecutionResult | None = None
+        self._obs: dict | None = None
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        rng = self.np_random
+        lo, hi = self.num_objects_range
+        n = int(rng.integers(lo, hi + 1))
+        assets = self.pool.sample(n, rng)
+        self._close_renderer()
+        self.sim = CellSimulation(self.layout, assets)
+        self._renderer = CameraRenderer(self.sim.model, CAMERA_NAME, self.layout.camera)
+        self.protocol = PickProtocol([a.name for a in assets], self.max_attempts_per_object)
+        unplaced = drop_and_settle(self.sim, rng, self.clutter)
+        for i in unplaced:
+            self.protocol.mark_removed(i + 1, success=False, reason="not_placed")
+        self.last_execution = None
+        self._obs = self._observe()
+        return self._obs, self._info(None)
+
+    def step(self, action):
+        if self.sim is None or self.protocol is None:
+            raise ZeroGraspError("call reset() before step()")
+        if self.protocol.done:
+            raise ZeroGraspError("the episode has terminated (no object left); call reset()")
+        t_wall = time.perf_counter()
+        t_sim = self.sim.data.time
+        action = np.asarray(action)
+        reason = invalid_action_reason(action)
+        label = self._attribute(action)
+        result = ExecutionResult()
+        picked: list[int] = []
+        if reason is None:
+            grasp = Grasp.from_action(action)
+            state = self.sim.get_state()
+            try:
+                result = self.executor.execute(self.sim, grasp, self.np_random)
+                reason = result.reason
+            except PhysicsError:
+                self.sim.set_state(state)
+                self.sim.reset_robot()
+                reason = "physics_error"
+            picked = self._collect_bin_and_lost()
+        success = label in picked
+        if not success and reason is None:
+            reason = "missed_target" if picked else "slipped"
+        rec = self.protocol.record(label, success, reason, sim_time_s=float(self.sim.data.time - t_sim))
+        result.wall_time_s = time.perf_counter() - t_wall
+        for other in picked:
+            if other != label:
+                self.protocol.mark_removed(other, success=True)
+        # Objects that used up their attempts leave the cell.
+        for obj in self.protocol.objects:
+            if obj.removed and obj.label - 1 not in self.sim.removed:
+                self.sim.remove_object(obj.label - 1)
+        self.last_execution = result
+        self._obs = self._observe()
+        reward = float(len(picked))
+        terminated = self.protocol.done
+        return self._obs, reward, terminated, False, self._info(rec)
+
+    def render(self):
+        if self.render_mode == "rgb_array":
+            return None if self._obs is None else self._obs["rgb"].copy()
+        return None
+
+    def close(self):
+        self._close_renderer()
+        self.sim = None
+
+    # ------------------------------------------------------------- privileged
+    def privileged_objects(self) -> list[PrivilegedObject]:
+        """PRIVILEGED simulator ground truth (true meshes and poses) of the remaining objects.
+
+        Only the ``oracle`` baseline may use this; a real robot has no such access.
+        """
+        if self.sim is None or self.protocol is None:
+            raise ZeroGraspError("call reset() first")
+        return [
+            PrivilegedObject(lab, self.sim.objects[lab - 1].name, self.sim.objects[lab - 1], self.sim.object_pose(lab - 1))
+            for lab in self.protocol.remaining_labels
+        ]
+
+    # ------------------------------------------------------------------ helpers
+    def _close_renderer(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def _observe(self) -> dict:
+        sim, r = self.sim, self._renderer
+        assert sim is not None and r is not None
+        rgb = r.render_rgb(sim.data)
+        depth = r.render_depth(sim.data)
+        geom_ids = r.render_geom_ids(sim.data)
+        labels = sim.geom_to_object[geom_ids] + 1  # geom -1 (background) maps to the last entry: -1 + 1 = 0
+        if self.depth_noise is not None:
+            depth = apply_depth_noise(depth, self.layout.camera.focal_px, self.np_random, self.depth_noise)
+        qpos = np.concatenate([sim.arm_qpos_rad, sim.data.qpos[sim.finger_qpos_adr]])
+        return {
+            "rgb": rgb,
+            "depth": depth.astype(np.float32),
+            "segmentation": labels.astype(np.int32),
+            "intrinsics": self.layout.camera.intrinsics(),
+            "cam_to_world": cam_to_world_opencv(sim.model, sim.data, CAMERA_NAME),
+            "robot_qpos": qpos.astype(np.float64),
+        }
+
+    def _attribute(self, action: np.ndarray) -> int:
+        """Label of the remaining object an attempt counts against."""
+        remaining = self.protocol.remaining_labels
+        pos = np.asarray(action, dtype=float).reshape(-1)[:3] if np.size(action) >= 3 else np.full(3, np.nan)
+        if not np.all(np.isfinite(pos)):
+            return min(remaining, key=lambda lab: (self.protocol.objects[lab - 1].attempts, lab))
+
+        def surface_distance(lab: int) -> float:
+            T = self.sim.object_pose(lab - 1)
+            pts = self.sim.objects[lab - 1].vertices_m @ T[:3, :3].T + T[:3, 3]
+            return float(np.min(np.linalg.norm(pts - pos, axis=1)))
+
+        return min(remaining, key=surface_distance)
+
+    def _collect_bin_and_lost(self) -> list[int]:
+        """Labels of remaining objects now in the bin; objects off the table are removed as lost."""
+        picked = []
+        for lab in list(self.protocol.remaining_labels):
+            p = self.sim.object_position(lab - 1)
+            if self.layout.in_bin(p):
+                picked.append(lab)
+            elif not self.layout.on_table(p):
+                self.protocol.mark_removed(lab, success=False, reason="fell_off_table")
+        return picked
+
+    def _info(self, rec) -> dict:
+        proto = self.protocol
+        return {
+            "attempt": None if rec is None else rec.as_dict(),
+            "attempt_log": [a.as_dict() for a in proto.attempts],
+            "objects": [o.as_dict() for o in proto.objects],
+            "object_names": [o.name for o in proto.objects],
+            "remaining_labels": list(proto.remaining_labels),
+        }
