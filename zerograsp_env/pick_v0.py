@@ -196,7 +196,8 @@ class ZeroGraspPickEnv(gym.Env):
         t_wall = time.perf_counter()
         t_sim = self.sim.data.time
         action = np.asarray(action)
-        reason = invalid_action_reason(action)
+        detail = invalid_action_reason(action)
+        reason = None if detail is None else "invalid_action"
         label = self._attribute(action)
         result = ExecutionResult()
         picked: list[int] = []
@@ -214,7 +215,9 @@ class ZeroGraspPickEnv(gym.Env):
         success = label in picked
         if not success and reason is None:
             reason = "missed_target" if picked else "slipped"
-        rec = self.protocol.record(label, success, reason, sim_time_s=float(self.sim.data.time - t_sim))
+        rec = self.protocol.record(
+            label, success, reason, sim_time_s=float(self.sim.data.time - t_sim), detail=detail
+        )
         result.wall_time_s = time.perf_counter() - t_wall
         for other in picked:
             if other != label:

@@ -24,6 +24,7 @@ class AttemptRecord:
         success: Whether that object ended in the drop bin.
         failure_reason: None on success, else one of ``executor.FAILURE_REASONS``.
         sim_time_s: Simulated duration of the attempt [s].
+        detail: Human-readable detail of an ``invalid_action`` (what was wrong), else None.
 
     Wall-clock timings are kept out of the record so that the same seed and actions give the
     same records (see ``ZeroGraspPickEnv.last_execution`` for them).
@@ -36,6 +37,7 @@ class AttemptRecord:
     success: bool
     failure_reason: str | None
     sim_time_s: float
+    detail: str | None = None
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -85,7 +87,9 @@ class PickProtocol:
     def done(self) -> bool:
         return not self.remaining_labels
 
-    def record(self, label: int, success: bool, reason: str | None, sim_time_s: float = 0.0) -> AttemptRecord:
+    def record(
+        self, label: int, success: bool, reason: str | None, sim_time_s: float = 0.0, detail: str | None = None
+    ) -> AttemptRecord:
         """Log an attempt on object ``label``; returns the record. Removes the object if done."""
         obj = self.objects[label - 1]
         if obj.removed:
@@ -107,6 +111,7 @@ class PickProtocol:
             success=success,
             failure_reason=None if success else reason,
             sim_time_s=round(sim_time_s, 6),
+            detail=detail,
         )
         self.attempts.append(rec)
         return rec
