@@ -22,6 +22,7 @@ import numpy as np
 import trimesh
 
 from zerograsp_env.grasp import Grasp
+from zerograsp_env.executor import GraspExecutor
 from zerograsp_env.ik import PandaIK
 
 from .base import PolicyOutput, register_policy
@@ -42,8 +43,8 @@ class OracleConfig:
         width_margin_m: Opening beyond the measured span for the collision check [m].
         approach_angles: Approach directions tried per antipodal pair.
         max_candidates: Best-scored candidates kept for the collision check.
+        backoffs_m: TCP offsets back along the approach tried for every pair [m].
         max_ik_checks: Candidates checked with IK (best first) before giving up.
-        pregrasp_distance_m: Distance of the pre-grasp back along the approach [m].
     """
 
     surface_samples: int = 150
@@ -53,8 +54,8 @@ class OracleConfig:
     width_margin_m: float = 0.012
     approach_angles: int = 7
     max_candidates: int = 400
-    max_ik_checks: int = 30
-    pregrasp_distance_m: float = 0.10
+    backoffs_m: tuple[float, ...] = (0.0, 0.006, 0.012)
+    max_ik_checks: int = 15
 
 
 class OraclePolicy:
@@ -71,7 +72,7 @@ class OraclePolicy:
     def __init__(self, privileged_objects, config: OracleConfig = OracleConfig(), seed: int = 0):
         self._privileged = privileged_objects
         self.config = config
-        self.ik = PandaIK()
+        self.planner = GraspExecutor(PandaIK())  # reachability exactly as the executor plans it
         self.reset(seed)
 
     def reset(self, seed: int | None = None) -> None:
@@ -108,11 +109,7 @@ class OraclePolicy:
         q_seed = np.asarray(obs["robot_qpos"])[:7]
         chosen = None
         for g in candidates[: cfg.max_ik_checks]:
-            T = g.tcp_pose_matrix()
-            T_pre = T.copy()
-            T_pre[:3, 3] -= cfg.pregrasp_distance_m * g.approach_world
-            pre = self.ik.solve(T_pre, q_seed_rad=q_seed, rng=self._rng, num_seeds=4)
-            if pre.success and self.ik.solve_local(T, pre.q_rad).success:
+            if self.planner.plan_approach(q_seed, g, self._rng) is not None:
                 chosen = g
                 break
             rejected.append((g, "ik_unreachable"))
@@ -150,13 +147,17 @@ class OraclePolicy:
                 x = np.cos(ang) * a0 + np.sin(ang) * b0
                 if x[2] > -0.2:  # approach must point downwards
                     continue
-                R = np.column_stack([x, y, np.cross(x, y)])
                 topdown = -x[2]
-                centred = np.exp(-np.linalg.norm(center - com_world) / 0.02)
-                out_p.append(center)
-                out_r.append(R)
-                out_w.append(width)
-                out_s.append(topdown + 0.5 * antipodal + 0.3 * centred)
+                centred = np.exp(-np.linalg.norm(center - com_world) / 0.03)
+                score = topdown + 0.5 * antipodal + 1.0 * centred
+                # the same grasp turned 180 deg about the approach may suit the wrist better;
+                # backing off along the approach clears the table for flat objects
+                for yy in (y, -y):
+                    for back in cfg.backoffs_m:
+                        out_p.append(center - back * x)
+                        out_r.append(np.column_stack([x, yy, np.cross(x, yy)]))
+                        out_w.append(width)
+                        out_s.append(score - 10.0 * back)
         return out_p, out_r, out_w, out_s
 
 

@@ -70,7 +70,7 @@ def _write_obj(path: Path, mesh: trimesh.Trimesh, mtl_kd: tuple[float, float, fl
         mtl = path.with_suffix(".mtl")
         mtl.write_text(f"newmtl paint\nKd {mtl_kd[0]} {mtl_kd[1]} {mtl_kd[2]}\n")
         lines += [f"mtllib {mtl.name}", "usemtl paint"]
-    lines += [f"v {x!r} {y!r} {z!r}" for x, y, z in mesh.vertices]
+    lines += [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in mesh.vertices]
     lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in mesh.faces]
     path.write_text("\n".join(lines) + "\n")
     return path
@@ -252,6 +252,20 @@ def test_obj_material_colour_is_read(tmp_path, fresh_cache):
     assert asset.name == "red_box" and asset.source == str(path)
 
 
+def test_obj_texture_colour_is_read(tmp_path, fresh_cache):
+    from PIL import Image
+
+    mesh = trimesh.creation.box((0.05, 0.05, 0.05))
+    uv = np.random.default_rng(0).random((len(mesh.vertices), 2))
+    mesh.visual = trimesh.visual.TextureVisuals(uv=uv, image=Image.new("RGB", (8, 8), (40, 200, 90)))
+    path = tmp_path / "textured.obj"
+    mesh.export(path)  # writes textured.obj, material.mtl and a PNG beside it
+    asset = load_object_asset(path)
+    np.testing.assert_allclose(asset.rgba, [40 / 255, 200 / 255, 90 / 255, 1.0], atol=1 / 255)
+    assert asset.trimesh().is_watertight  # UV seams do not split the solid
+    assert asset.mass_kg == pytest.approx(400.0 * 0.05**3)
+
+
 def test_ply_vertex_colours_are_read(tmp_path, fresh_cache):
     mesh = trimesh.creation.box((0.05, 0.05, 0.05))
     mesh.visual.vertex_colors = np.tile([[0, 128, 255, 255]], (len(mesh.vertices), 1))
@@ -313,11 +327,11 @@ def test_keep_keeps_size_and_recentres(tmp_path, fresh_cache):
     path = tmp_path / "offset_box.stl"
     mesh.export(path)
     asset = load_object_asset(path, ObjectLoadConfig(density_kg_m3=1000.0), target_size_m=0.5)
-    np.testing.assert_allclose(asset.extents_m, [0.05, 0.04, 0.03], atol=1e-12)
-    np.testing.assert_allclose(asset.vertices_m.mean(axis=0), 0.0, atol=1e-12)
-    assert asset.mass_kg == pytest.approx(1000.0 * 0.05 * 0.04 * 0.03)
+    np.testing.assert_allclose(asset.extents_m, [0.05, 0.04, 0.03], atol=1e-6)  # STL: float32
+    np.testing.assert_allclose(asset.vertices_m.mean(axis=0), 0.0, atol=1e-6)
+    assert asset.mass_kg == pytest.approx(1000.0 * 0.05 * 0.04 * 0.03, rel=1e-5)
     expected_ixx = asset.mass_kg * (0.04**2 + 0.03**2) / 12
-    assert asset.inertia_kg_m2[0, 0] == pytest.approx(expected_ixx)
+    assert asset.inertia_kg_m2[0, 0] == pytest.approx(expected_ixx, rel=1e-5)
 
 
 def test_open_and_inside_out_meshes_are_repaired(tmp_path, fresh_cache):

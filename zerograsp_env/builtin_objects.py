@@ -106,7 +106,7 @@ def _dumbbell() -> trimesh.Trimesh:
 _SPECS: dict[str, _Spec] = {
     "cube_5cm": _Spec(lambda: trimesh.creation.box((0.05, 0.05, 0.05)), 600.0, (0.85, 0.20, 0.20)),
     "box_4x6x10cm": _Spec(lambda: trimesh.creation.box((0.04, 0.06, 0.10)), 500.0, (0.20, 0.45, 0.85)),
-    "flat_box_3x8x12cm": _Spec(lambda: trimesh.creation.box((0.03, 0.08, 0.12)), 400.0, (0.95, 0.75, 0.15)),
+    "flat_box_3x6x12cm": _Spec(lambda: trimesh.creation.box((0.03, 0.06, 0.12)), 400.0, (0.95, 0.75, 0.15)),
     "can_r33_h100mm": _Spec(
         lambda: trimesh.creation.cylinder(radius=0.033, height=0.10, sections=_CYLINDER_SECTIONS),
         500.0, (0.75, 0.75, 0.80),

@@ -72,15 +72,19 @@ def _make_env(cfg: EvalConfig):
     )
 
 
-def run_scene(cfg: EvalConfig, scene: int, record_path: str | None = None, env=None) -> dict:
+def run_scene(cfg: EvalConfig, scene: int, recorder=None, env=None) -> dict:
     """Run one scene to the end of the protocol.
+
+    Args:
+        cfg: The evaluation settings.
+        scene: Scene index (the scene's seed is ``cfg.seed + scene``).
+        recorder: Optional :class:`~zerograsp_env.recording.TrialRecorder` to log to.
+        env: Optional env to reuse (else one is made and closed).
 
     Returns:
         ``{"objects": [...], "attempts": [...], "policy_time_s": [...], "execution_time_s": [...]}``
     """
     from policy.base import fallback_grasp, make_policy
-
-    from .recording import TrialRecorder
 
     own_env = env is None
     env = _make_env(cfg) if own_env else env
@@ -88,7 +92,6 @@ def run_scene(cfg: EvalConfig, scene: int, record_path: str | None = None, env=N
     seed = cfg.seed + scene
     obs, info = env.reset(seed=seed)
     policy.reset(seed)
-    recorder = TrialRecorder(record_path) if record_path else None
     if recorder:
         recorder.log_static_scene(env.unwrapped.sim)
     policy_times, exec_times = [], []
@@ -115,8 +118,6 @@ def run_scene(cfg: EvalConfig, scene: int, record_path: str | None = None, env=N
                 )
             done = terminated or truncated
     finally:
-        if recorder:
-            recorder.close()
         if own_env:
             env.close()
     objects = [dict(o, scene=scene) for o in info["objects"]]
@@ -129,29 +130,48 @@ def run_scene(cfg: EvalConfig, scene: int, record_path: str | None = None, env=N
 
 
 def _run_scene_job(args) -> dict:
+    from .recording import TrialRecorder
+
     cfg, scene, record_path = args
-    return run_scene(cfg, scene, record_path)
+    if record_path is None:
+        return run_scene(cfg, scene)
+    recorder = TrialRecorder(record_path)
+    try:
+        return run_scene(cfg, scene, recorder)
+    finally:
+        recorder.close()
 
 
 def evaluate(cfg: EvalConfig, workers: int = 1, record: str | None = None, progress: bool = True) -> dict:
-    """Run ``cfg.scenes`` scenes and summarise them (see :func:`summarize`)."""
+    """Run ``cfg.scenes`` scenes and summarise them (see :func:`summarize`).
+
+    With ``record``, a serial run writes one recording with every scene on one timeline; with
+    ``workers > 1`` each scene is recorded in its own process and the files are merged into
+    ``record`` (one recording per scene inside the file).
+    """
     from tqdm import tqdm
 
+    from .recording import TrialRecorder
+
     t0 = time.perf_counter()
-    tmp = tempfile.mkdtemp(prefix="zerograsp_rec_") if record else None
+    parallel = workers > 1
+    tmp = tempfile.mkdtemp(prefix="zerograsp_rec_") if record and parallel else None
     jobs = [(cfg, i, os.path.join(tmp, f"scene_{i:04d}.rrd") if tmp else None) for i in range(cfg.scenes)]
     results: list[dict] = []
     bar = tqdm(total=cfg.scenes, desc=f"{cfg.policy}", unit="scene", disable=not progress)
     try:
-        if workers <= 1:
+        if not parallel:
             env = _make_env(cfg)
+            recorder = TrialRecorder(record) if record else None
             try:
-                for job in jobs:
-                    results.append(run_scene(*job, env=env))
+                for i in range(cfg.scenes):
+                    results.append(run_scene(cfg, i, recorder, env=env))
                     bar.update()
                     bar.set_postfix(success=_rate(results))
             finally:
                 env.close()
+                if recorder:
+                    recorder.close()
         else:
             import multiprocessing as mp
             from concurrent.futures import ProcessPoolExecutor
@@ -161,7 +181,7 @@ def evaluate(cfg: EvalConfig, workers: int = 1, record: str | None = None, progr
                     results.append(res)
                     bar.update()
                     bar.set_postfix(success=_rate(results))
-        if record:
+        if tmp:
             _merge_recordings([j[2] for j in jobs], record)
     finally:
         bar.close()

@@ -57,6 +57,7 @@ class ExecutionConfig:
         empty_opening_m: Finger opening below which the gripper is considered empty.
         record_every_s: Period of the recorded robot/object states (for rerun).
         joint_limits: Limits for the joint motions (a fraction of the datasheet's).
+        approach_plan_tries: Pre-grasp IK solutions tried for a feasible approach line.
     """
 
     pregrasp_distance_m: float = 0.10
@@ -73,6 +74,7 @@ class ExecutionConfig:
     empty_opening_m: float = 0.002
     record_every_s: float = 0.04
     joint_limits: JointLimits = field(default_factory=JointLimits.panda)
+    approach_plan_tries: int = 3
 
 
 @dataclass
@@ -129,25 +131,12 @@ class GraspExecutor:
 
         # ---- plan everything up to the grasp before moving
         t0 = time.perf_counter()
-        T_grasp = grasp.tcp_pose_matrix()
-        T_pre = T_grasp.copy()
-        T_pre[:3, 3] -= cfg.pregrasp_distance_m * grasp.approach_world
-        pre = self.ik.solve(T_pre, q_seed_rad=q_now, rng=rng)
-        res.ik_time_s += time.perf_counter() - t0
-        if not pre.success:
-            res.reason = "ik_unreachable"
-            return res
-        try:
-            approach = plan_cartesian_line(
-                self.ik, pre.q_rad, T_grasp, dt_s=dt, max_speed_m_s=cfg.approach_speed_m_s,
-                joint_limits=cfg.joint_limits,
-            )
-            to_pre = plan_joint_motion(q_now, pre.q_rad, cfg.joint_limits, dt_s=dt)
-        except CartesianPathError:
-            res.planning_time_s += time.perf_counter() - t0
-            res.reason = "ik_unreachable"
-            return res
+        plan = self.plan_approach(q_now, grasp, rng, dt_s=dt)
         res.planning_time_s += time.perf_counter() - t0
+        if plan is None:
+            res.reason = "ik_unreachable"
+            return res
+        to_pre, approach = plan
 
         # ---- move: pre-grasp with fingers opening, then the straight approach
         self._record(force=True)
@@ -174,9 +163,13 @@ class GraspExecutor:
         try:
             lift = self._plan_line(sim.arm_qpos_rad, T_lift, cfg.lift_speed_m_s)
         except CartesianPathError:
-            res.reason = "ik_unreachable"
-            self._open_and_home()
-            return res
+            # Not straight from this configuration: lift in joint space instead.
+            sol = self.ik.solve(T_lift, q_seed_rad=sim.arm_qpos_rad, rng=np.random.default_rng(0))
+            if not sol.success:
+                res.reason = "ik_unreachable"
+                self._open_and_home()
+                return res
+            lift = self._plan_joint(sim.arm_qpos_rad, sol.q_rad)
         self._track(lift)
         self._hold(0.2)
         res.held_after_lift = sim.held_objects()
@@ -195,6 +188,46 @@ class GraspExecutor:
         self._hold(0.1)
         self._open_and_home()
         return res
+
+    def plan_approach(
+        self, q_start_rad: np.ndarray, grasp: Grasp, rng: np.random.Generator, dt_s: float = 0.002
+    ) -> tuple[JointTrajectory, JointTrajectory] | None:
+        """Plan the motion to the pre-grasp and the straight approach, or None if unreachable.
+
+        Policies may call this to test reachability exactly as the executor will (a real robot
+        knows its own kinematics).
+
+        Args:
+            q_start_rad: (7,) current arm configuration [rad].
+            grasp: The grasp (world = robot base frame).
+            rng: Unused (kept for API stability); IK restarts use a fixed stream so that a
+                policy's reachability check and the execution agree.
+            dt_s: Sample period of the trajectories [s].
+
+        Returns:
+            ``(to_pregrasp, approach)`` joint trajectories, or None.
+        """
+        cfg = self.config
+        T_grasp = grasp.tcp_pose_matrix()
+        T_pre = T_grasp.copy()
+        T_pre[:3, 3] -= cfg.pregrasp_distance_m * grasp.approach_world
+        # IK restarts from a fixed stream: the same grasp gets the same plan whoever asks.
+        ik_rng = np.random.default_rng(0)
+        seed = q_start_rad
+        for _ in range(cfg.approach_plan_tries):
+            pre = self.ik.solve(T_pre, q_seed_rad=seed, rng=ik_rng)
+            seed = ik_rng.uniform(self.ik.lower_limits_rad, self.ik.upper_limits_rad)
+            if not pre.success:
+                continue
+            try:
+                approach = plan_cartesian_line(
+                    self.ik, pre.q_rad, T_grasp, dt_s=dt_s, max_speed_m_s=cfg.approach_speed_m_s,
+                    joint_limits=cfg.joint_limits,
+                )
+            except CartesianPathError:
+                continue  # e.g. the line crosses a singularity from this IK branch: try another
+            return plan_joint_motion(q_start_rad, pre.q_rad, cfg.joint_limits, dt_s=dt_s), approach
+        return None
 
     # ---------------------------------------------------------------- helpers
     def _plan_joint(self, q_from: np.ndarray, q_to: np.ndarray) -> JointTrajectory:

@@ -8,10 +8,15 @@ the centre of mass, axes = the mesh's own axes, units = metres):
   content hash (:func:`convex_decomposition`);
 * mass and inertia from the closed mesh and a uniform density.
 
-Meshes that are not watertight are repaired (merge vertices, drop degenerate faces, fill holes,
-fix winding). If a mesh is still open after that, its mass, centre of mass and inertia are
-computed from its convex hull, which over-estimates the mass of non-convex shapes; the visual
-surface is kept as loaded.
+Meshes are repaired first: vertices merged (UV seams), degenerate and duplicate faces dropped,
+winding made consistent, simple holes closed with triangle fans, faces turned outward. If a mesh
+is still open after that, its mass, centre of mass and inertia are computed from its convex
+hull, which over-estimates the mass of non-convex shapes; the visual surface is kept as is.
+Repair is done here with numpy / scipy because trimesh's own ``fix_winding`` and ``fill_holes``
+need networkx, which this project does not depend on.
+
+Each edge-connected body of a mesh (a mug and its handle as two overlapping shells, the parts of
+a GLB scene) is decomposed on its own: CoACD on self-intersecting surfaces is slow and loose.
 """
 
 from __future__ import annotations
@@ -239,11 +244,14 @@ def load_object_asset(
     if not path.is_file():
         raise MeshLoadError(f"mesh file {str(path)!r} does not exist or is not a file")
     try:
-        loaded = trimesh.load(str(path), force="mesh")
+        # process=False keeps NaN vertices visible to the check below; vertices are merged later.
+        loaded = trimesh.load(str(path), force="mesh", process=False)
     except Exception as exc:  # trimesh raises anything from ValueError to ImportError
-        raise MeshLoadError(
-            f"cannot read mesh file {str(path)!r}: {type(exc).__name__}: {exc}"
-        ) from exc
+        if isinstance(exc, ImportError):  # trimesh wanted an optional helper to make sense of it
+            reason = f"not a readable {path.suffix} file (trimesh needed the optional {exc.name!r})"
+        else:
+            reason = f"{type(exc).__name__}: {exc}"
+        raise MeshLoadError(f"cannot read mesh file {str(path)!r}: {reason}") from exc
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
         raise MeshLoadError(f"mesh file {str(path)!r} contains no triangle faces")
     vertices = np.asarray(loaded.vertices, dtype=np.float64)
@@ -296,10 +304,11 @@ def make_object_asset(
     """
     if len(mesh.faces) == 0:
         raise MeshLoadError(f"mesh {source!r} contains no triangle faces")
-    vertices = np.asarray(mesh.vertices, dtype=np.float64)
+    vertices = np.array(mesh.vertices, dtype=np.float64)  # a copy: ``mesh`` stays untouched
     if not np.all(np.isfinite(vertices)):
         raise MeshLoadError(f"mesh {source!r} has NaN or infinite vertex coordinates")
-    work = _repaired(trimesh.Trimesh(vertices=vertices, faces=np.asarray(mesh.faces), process=False))
+    with np.errstate(divide="ignore", invalid="ignore"):  # degenerate meshes are caught below
+        work = _repaired(trimesh.Trimesh(vertices, np.array(mesh.faces), process=False))
     if len(work.faces) == 0:
         raise MeshLoadError(f"mesh {source!r} has only degenerate (zero-area) faces")
     hull = _convex_hull_or_none(work.vertices)
@@ -378,7 +387,7 @@ def convex_decomposition(
     whole = _clean_hull(mesh.vertices, min_volume=0.0)
     if whole is None:
         raise ValueError("convex_decomposition: the mesh is flat or degenerate (zero volume)")
-    bodies = mesh.split(only_watertight=False) if len(mesh.faces) > 0 else []
+    bodies = _split_bodies(mesh)
     volumes = [_hull_volume(b.vertices) for b in bodies]
     kept = sorted(
         ((v, i) for i, v in enumerate(volumes) if v > 0.0 and v >= 0.01 * sum(volumes)),
@@ -399,6 +408,21 @@ def convex_decomposition(
         )
         pieces = [whole]
     return tuple(pieces)
+
+
+def _split_bodies(mesh: trimesh.Trimesh) -> list[trimesh.Trimesh]:
+    """Edge-connected pieces of a mesh (``Trimesh.split`` would try to repair them via networkx)."""
+    n = len(mesh.faces)
+    if n == 0:
+        return []
+    pairs = np.asarray(mesh.face_adjacency)
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    count, labels = connected_components(graph, directed=False)
+    bodies = []
+    for label in range(count):
+        used, local = np.unique(mesh.faces[labels == label], return_inverse=True)
+        bodies.append(trimesh.Trimesh(mesh.vertices[used], local.reshape(-1, 3), process=False))
+    return bodies
 
 
 def _decompose_body(body: trimesh.Trimesh, threshold: float, max_hulls: int) -> list[np.ndarray]:
@@ -426,7 +450,11 @@ def _decompose_body(body: trimesh.Trimesh, threshold: float, max_hulls: int) -> 
         path = cache_dir("coacd") / f"{key}.npz"
         pieces = _read_hulls(path)
         if pieces is None:
-            if _hull_hugs_surface(unit_mesh, whole, threshold):
+            if unit_mesh.is_watertight:
+                one_hull = _hull_hugs_surface(unit_mesh, whole, threshold)
+            else:  # holes are far from the surface, so ask whether the surface hugs the hull
+                one_hull = _surface_hugs_hull(unit, threshold)
+            if one_hull:
                 pieces = [whole]
             else:
                 pieces = _run_coacd(unit, faces, threshold, max_hulls) or [whole]
@@ -449,6 +477,21 @@ def _hull_hugs_surface(unit_mesh: trimesh.Trimesh, hull_vertices: np.ndarray, to
     points = np.vstack([samples, hull.triangles_center])
     _, distance, _ = trimesh.proximity.closest_point(unit_mesh, points)
     return bool(np.max(distance) <= tol)
+
+
+def _surface_hugs_hull(unit_vertices: np.ndarray, tol: float) -> bool:
+    """Whether every vertex lies within ``tol`` of its convex hull's boundary (unit-size frame).
+
+    Used for open surfaces, whose holes defeat :func:`_hull_hugs_surface`. It misjudges thin
+    open shells (a single-sided cup is "convex" if its wall is thinner than ``tol``).
+    """
+    hull = ConvexHull(unit_vertices)
+    normals, offsets = hull.equations[:, :3], hull.equations[:, 3]  # inside: n.x + d <= 0
+    for chunk in np.array_split(unit_vertices, max(1, len(unit_vertices) // 2048)):
+        depth = np.min(-(chunk @ normals.T + offsets), axis=1)  # distance to the boundary
+        if np.max(depth) > tol:
+            return False
+    return True
 
 
 def _hull_volume(points: np.ndarray) -> float:
@@ -522,8 +565,8 @@ def _fix_winding(mesh: trimesh.Trimesh) -> None:
 def _fill_holes(mesh: trimesh.Trimesh) -> None:
     """Close each simple boundary loop of a consistently wound mesh with a triangle fan.
 
-    Fans are exact for convex planar holes and a fair guess for small others; loops that are
-    not simple (a vertex on two boundary edges leaving it) are left open.
+    Fans are exact for convex planar holes and a fair guess for small others. If the boundary
+    is not a set of simple loops (a vertex with two boundary edges leaving it), nothing is filled.
     """
     edges = np.asarray(mesh.edges)  # (3F, 2) directed, as wound in the faces
     once = trimesh.grouping.group_rows(np.sort(edges, axis=1), require_count=1)
@@ -543,7 +586,7 @@ def _fill_holes(mesh: trimesh.Trimesh) -> None:
         while v != start and v in unvisited:
             unvisited.discard(v)
             loop.append(v)
-            v = following.get(v, start)
+            v = following.get(v, -1)  # -1: the chain breaks, the loop stays open
         if v != start or len(loop) < 3:
             continue
         # The boundary runs u->v in the existing faces, so new faces must run v->u.

@@ -201,6 +201,7 @@ class ZeroGraspPickEnv(gym.Env):
         label = self._attribute(action)
         result = ExecutionResult()
         picked: list[int] = []
+        lost: list[int] = []
         if reason is None:
             grasp = Grasp.from_action(action)
             state = self.sim.get_state()
@@ -211,7 +212,7 @@ class ZeroGraspPickEnv(gym.Env):
                 self.sim.set_state(state)
                 self.sim.reset_robot()
                 reason = "physics_error"
-            picked = self._collect_bin_and_lost()
+            picked, lost = self._bin_and_lost()
         success = label in picked
         if not success and reason is None:
             reason = "missed_target" if picked else "slipped"
@@ -222,6 +223,8 @@ class ZeroGraspPickEnv(gym.Env):
         for other in picked:
             if other != label:
                 self.protocol.mark_removed(other, success=True)
+        for other in lost:  # knocked off the table: out of reach for good
+            self.protocol.mark_removed(other, success=False, reason="fell_off_table")
         # Objects that used up their attempts leave the cell.
         for obj in self.protocol.objects:
             if obj.removed and obj.label - 1 not in self.sim.removed:
@@ -293,16 +296,16 @@ class ZeroGraspPickEnv(gym.Env):
 
         return min(remaining, key=surface_distance)
 
-    def _collect_bin_and_lost(self) -> list[int]:
-        """Labels of remaining objects now in the bin; objects off the table are removed as lost."""
-        picked = []
-        for lab in list(self.protocol.remaining_labels):
+    def _bin_and_lost(self) -> tuple[list[int], list[int]]:
+        """Labels of remaining objects now in the bin, and of those that fell off the table."""
+        picked, lost = [], []
+        for lab in self.protocol.remaining_labels:
             p = self.sim.object_position(lab - 1)
             if self.layout.in_bin(p):
                 picked.append(lab)
             elif not self.layout.on_table(p):
-                self.protocol.mark_removed(lab, success=False, reason="fell_off_table")
-        return picked
+                lost.append(lab)
+        return picked, lost
 
     def _info(self, rec) -> dict:
         proto = self.protocol

@@ -24,12 +24,14 @@ Timelines:
   clock restarts, so from the second scene on an offset keeps this timeline monotonic
   (``sim_time`` = offset + the simulation's own time; the offset is 0 for the first scene).
 
-Scene meshes: the first scene is logged statically. For every later scene only the bodies
-whose geometry changed (typically the objects) are re-logged, at the scene start, after a
-recursive ``rr.Clear`` of that body. Bodies that did not change (the robot, whose visual meshes
-are a few MB) are not logged again. Clearing ``world/bodies`` as a whole is not an option: a
-temporal ``Clear`` shadows every static component below it (static data has the smallest
-index in Rerun's latest-at queries), so the static robot would vanish.
+Scene meshes: the robot's (bodies ``panda_*``, a few MB of visual meshes) are logged
+statically, once per file. Everything else (table, bin, objects) is logged at the scene start
+on both timelines, so scrubbing back shows each scene's own objects. For a later scene only
+the bodies whose drawing changed are re-logged, after a recursive ``rr.Clear`` of that body;
+bodies absent from the new scene are cleared. Clearing ``world/bodies`` as a whole is not an
+option: a temporal ``Clear`` shadows every static component below it (static data has the
+smallest index in Rerun's latest-at queries), so the static robot would vanish; and static
+data shadows temporal data of the same component, so the per-scene geometry cannot be static.
 """
 
 from __future__ import annotations
@@ -209,10 +211,13 @@ class TrialRecorder:
     Args:
         path: Output ``.rrd`` file; parent folders are created.
         application_id: Rerun application id.
+        jpeg_quality: If set (1-100), colour images are stored JPEG-compressed (about 10x
+            smaller at 640x480); None stores them raw.
     """
 
-    def __init__(self, path: str | Path, application_id: str = "zerograsp"):
+    def __init__(self, path: str | Path, application_id: str = "zerograsp", jpeg_quality: int | None = None):
         self.path = Path(path)
+        self.jpeg_quality = jpeg_quality
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.rec = rr.RecordingStream(application_id, make_default=False, make_thread_default=False)
         self.rec.save(str(self.path), default_blueprint=self._blueprint())
@@ -229,6 +234,7 @@ class TrialRecorder:
         #: entity path of a body -> signature of what is drawn there (None: cleared)
         self._drawn: dict[str, tuple | None] = {}
         self._parked: set[int] = set()
+        self._static_paths: set[str] = set()  # bodies drawn with static meshes (never cleared)
         self._object_names: list[str] = []
 
     # ----------------------------------------------------------------- helpers
@@ -266,14 +272,14 @@ class TrialRecorder:
     def log_static_scene(self, sim) -> None:
         """Log the meshes of every visual geom (groups 0-2) of ``sim.model``, once per scene.
 
-        First scene: static. Later scenes: only bodies whose drawing changed are re-logged (at
-        the scene start, after a recursive Clear of the body); bodies absent from the new scene
-        are cleared. Also logs the bodies' current poses and the segmentation labels.
+        Robot meshes are static (logged once per file); the other bodies are logged at the scene
+        start, and in later scenes only if their drawing changed (after a recursive Clear of the
+        body); bodies absent from the new scene are cleared. Also logs the bodies' current poses
+        and the segmentation labels (object names).
         """
         self._check_open()
         model = sim.model
-        first = self._scenes == 0
-        if not first:
+        if self._scenes > 0:
             # New simulation clock: keep sim_time monotonic.
             if self._t_max > -np.inf:
                 self._t_offset = max(self._t_offset, self._t_max + _SCENE_GAP_S - float(sim.data.time))
@@ -286,30 +292,36 @@ class TrialRecorder:
 
         geoms_by_body: dict[int, list[int]] = {}
         for g in range(model.ngeom):
-            if int(model.geom_group[g]) in VISUAL_GROUPS and model.geom_rgba[g][3] > 0:
+            if int(model.geom_group[g]) in VISUAL_GROUPS and _geom_rgba(model, g)[3] > 0:
                 geoms_by_body.setdefault(int(model.geom_bodyid[g]), []).append(g)
 
+        robot = set(getattr(sim, "robot_body_ids", None) or
+                    {b for b in range(model.nbody) if model.body(b).name.startswith("panda_")})
         new_paths = set()
         for b, geoms in geoms_by_body.items():
             path = self._body_entity(b)
             new_paths.add(path)
             sig = tuple((g, _geom_signature(model, g)) for g in geoms)
-            if not first and self._drawn.get(path) == sig:
-                continue  # unchanged (e.g. the robot): keep what is drawn
-            if not first and path in self._drawn:
+            if self._drawn.get(path) == sig:
+                continue  # unchanged (the robot, usually the table and bin): keep what is drawn
+            static = b in robot
+            if not static and path in self._drawn:
                 self.rec.log(path, rr.Clear(recursive=True))
             for g in geoms:
-                self._log_geom(model, g, f"{path}/{g}", static=first)
+                self._log_geom(model, g, f"{path}/{g}", static=static)
             self._drawn[path] = sig
+            if static:
+                self._static_paths.add(path)
         for path in list(self._drawn):
             if path not in new_paths:
-                self.rec.log(path, rr.Clear(recursive=True))
+                if path not in self._static_paths:
+                    self.rec.log(path, rr.Clear(recursive=True))
                 del self._drawn[path]
 
         # Segmentation labels for this scene.
         objects = getattr(sim, "objects", [])
         self._object_names = [getattr(o, "name", f"object {i + 1}") for i, o in enumerate(objects)]
-        self._log_annotations(static=first)
+        self._log_annotations()
         self.log_body_poses(sim, sim.data.qpos, float(sim.data.time))
 
     def _log_geom(self, model: mujoco.MjModel, g: int, path: str, static: bool) -> None:
@@ -328,11 +340,11 @@ class TrialRecorder:
             static=static,
         )
 
-    def _log_annotations(self, static: bool) -> None:
+    def _log_annotations(self) -> None:
         infos = [rr.AnnotationInfo(id=0, label="background", color=(0, 0, 0))]
         for i, name in enumerate(self._object_names):
             infos.append(rr.AnnotationInfo(id=i + 1, label=name, color=tuple(int(c) for c in _PALETTE[i % len(_PALETTE)])))
-        self.rec.log("world/camera/segmentation", rr.AnnotationContext(infos), static=static)
+        self.rec.log("world/camera/segmentation", rr.AnnotationContext(infos))
 
     # -------------------------------------------------------------------- poses
     def log_body_poses(self, sim, qpos: np.ndarray, sim_time_s: float) -> None:
@@ -372,6 +384,8 @@ class TrialRecorder:
             rows = np.arange(T)
             if b in self._parked:
                 continue
+            if path in self._static_paths:
+                far[:, b] = False
             if far[:, b].any():
                 first_far = int(np.argmax(far[:, b]))
                 rows = rows[:first_far]
@@ -460,7 +474,8 @@ class TrialRecorder:
             rr.Transform3D(translation=T[:3, 3], quaternion=rr.Quaternion(xyzw=_mat_to_quat_xyzw(T[:3, :3]))),
             rr.Pinhole(image_from_camera=K, resolution=[W, H], camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.1),
         )
-        self.rec.log("world/camera/rgb", rr.Image(rgb))
+        image = rr.Image(rgb)
+        self.rec.log("world/camera/rgb", image if self.jpeg_quality is None else image.compress(int(self.jpeg_quality)))
         if "depth" in obs:
             self.rec.log("world/camera/depth", rr.DepthImage(np.asarray(obs["depth"], dtype=np.float32), meter=1.0))
         if "segmentation" in obs:
@@ -476,15 +491,21 @@ class TrialRecorder:
         if pts is not None and len(np.asarray(pts)):
             pts = np.asarray(pts, dtype=float).reshape(-1, 3)
             uv, z = project_points(pts, K, T)
-            u = np.round(uv[:, 0]).astype(np.int64, copy=False) if np.all(np.isfinite(uv)) else np.nan_to_num(uv[:, 0], nan=-1).round().astype(np.int64)
-            v = np.nan_to_num(uv[:, 1], nan=-1).round().astype(np.int64)
+            uv = np.nan_to_num(uv, nan=-1.0, posinf=-1.0, neginf=-1.0)
+            u = np.round(uv[:, 0]).astype(np.int64)
+            v = np.round(uv[:, 1]).astype(np.int64)
             inside = (z > 0) & (u >= 0) & (u < W) & (v >= 0) & (v < H)
             colors = np.full((len(pts), 3), 180, dtype=np.uint8)
             colors[inside] = rgb[v[inside], u[inside]]
         elif "depth" in obs:
             depth = np.asarray(obs["depth"])
-            pts = depth_to_points_world(depth, K, T)
-            vv, uu = np.nonzero(depth > 0)  # same pixel order as depth_to_points_world
+            idx = np.flatnonzero(depth > 0)
+            if len(idx) > MAX_POINTS:  # subsample the pixels before unprojecting
+                idx = idx[np.linspace(0, len(idx) - 1, MAX_POINTS).astype(np.int64)]
+            mask = np.zeros(depth.shape, dtype=bool)
+            mask.flat[idx] = True
+            pts = depth_to_points_world(depth, K, T, mask)
+            vv, uu = np.nonzero(mask)  # same pixel order as depth_to_points_world
             colors = rgb[vv, uu]
         else:
             return
@@ -497,9 +518,7 @@ class TrialRecorder:
         if not grasps:
             self.rec.log(path, rr.Clear(recursive=False))
             return
-        strips: list[np.ndarray] = []
-        for g in grasps:
-            strips.extend(gripper_line_strips(g))
+        strips = np.concatenate([np.stack(gripper_line_strips(g)) for g in grasps]).astype(np.float32)  # (4G, 2, 3)
         self.rec.log(path, rr.LineStrips3D(strips, colors=np.repeat(colors, 4, axis=0), radii=radius))
 
     def _log_grasps(self, output: PolicyOutput) -> None:
