@@ -1,5 +1,8 @@
 """Tests for zerograsp_env.objects and zerograsp_env.builtin_objects.
 
+The convex decomposition and its cache are tested in test_convex_decomposition.py, mesh repair
+and mass properties in test_mesh_repair.py.
+
 CoACD is slow, so the built-ins and the shipped metric meshes are loaded once per module with a
 module-wide temporary cache; tests of the cache itself use their own empty cache directory.
 """
@@ -7,7 +10,6 @@ module-wide temporary cache; tests of the cache itself use their own empty cache
 from __future__ import annotations
 
 import dataclasses
-import time
 from pathlib import Path
 
 import mujoco
@@ -16,7 +18,6 @@ import pytest
 import trimesh
 from scipy.spatial import ConvexHull, Delaunay
 
-from zerograsp_env import objects
 from zerograsp_env.builtin_objects import (
     builtin_object_asset,
     builtin_object_assets,
@@ -27,7 +28,6 @@ from zerograsp_env.objects import (
     MAX_HULL_VERTICES,
     ObjectAsset,
     ObjectLoadConfig,
-    convex_decomposition,
     find_mesh_files,
     load_object_asset,
     make_object_asset,
@@ -177,71 +177,6 @@ def test_builtins_simulate_in_mujoco(builtins):
 
 
 # --------------------------------------------------------------------------------------------
-# Convex decomposition and its cache
-
-
-def test_convex_decomposition_is_cached_by_content(fresh_cache, builtins):
-    mesh = builtins["u_block"].trimesh()
-    t0 = time.perf_counter()
-    first = convex_decomposition(mesh)
-    t_first = time.perf_counter() - t0
-    files = list((fresh_cache / "coacd").glob("*.npz"))
-    assert len(files) == 1 and len(files[0].stem) == 24
-
-    t0 = time.perf_counter()
-    second = convex_decomposition(mesh)
-    t_second = time.perf_counter() - t0
-    assert len(second) == len(first) >= 2
-    for a, b in zip(first, second):
-        np.testing.assert_array_equal(a, b)
-    assert t_second < 0.5 * t_first
-
-    # Scale and position do not change the cache key: same entry, hulls scaled back.
-    moved = mesh.copy()
-    moved.apply_scale(3.0)
-    moved.apply_translation([1.0, -2.0, 0.5])
-    third = convex_decomposition(moved)
-    assert len(list((fresh_cache / "coacd").glob("*.npz"))) == 1
-    for a, b in zip(first, third):
-        np.testing.assert_allclose(a * 3.0 + [1.0, -2.0, 0.5], b, atol=1e-7)
-
-    # Other settings are another entry.
-    convex_decomposition(mesh, threshold=0.1)
-    assert len(list((fresh_cache / "coacd").glob("*.npz"))) == 2
-
-
-def test_convex_mesh_skips_coacd(fresh_cache):
-    hulls = convex_decomposition(trimesh.creation.icosphere(2, radius=0.03))
-    assert len(hulls) == 1 and len(hulls[0]) == 162
-    assert not (fresh_cache / "coacd").exists() or not any((fresh_cache / "coacd").iterdir())
-
-
-def test_corrupt_cache_entry_is_recomputed(fresh_cache, builtins):
-    mesh = builtins["l_block"].trimesh()
-    first = convex_decomposition(mesh)
-    (entry,) = (fresh_cache / "coacd").glob("*.npz")
-    entry.write_bytes(b"not an npz")
-    again = convex_decomposition(mesh)
-    assert len(again) == len(first)
-    for a, b in zip(first, again):
-        np.testing.assert_array_equal(a, b)
-
-
-def test_separate_bodies_are_decomposed_separately(tmp_path, fresh_cache):
-    scene = trimesh.Scene()
-    scene.add_geometry(trimesh.creation.box((0.04, 0.04, 0.04)))
-    scene.add_geometry(
-        trimesh.creation.box((0.02, 0.02, 0.06)), transform=trimesh.transformations.translation_matrix([0.08, 0, 0])
-    )
-    path = tmp_path / "two_boxes.glb"
-    scene.export(path)
-    asset = load_object_asset(path)
-    assert len(asset.hulls_m) == 2  # each box is its own hull, the gap between stays free
-    assert asset.extents_m == pytest.approx([0.11, 0.04, 0.06])
-    assert asset.mass_kg == pytest.approx(400.0 * (0.04**3 + 0.02 * 0.02 * 0.06))
-
-
-# --------------------------------------------------------------------------------------------
 # Loading files
 
 
@@ -351,7 +286,7 @@ def test_open_and_inside_out_meshes_are_repaired(tmp_path, fresh_cache):
 
 
 def test_unrepairable_open_mesh_uses_convex_hull_mass(tmp_path, fresh_cache, monkeypatch):
-    monkeypatch.setattr(objects, "_fill_holes", lambda mesh: None)
+    monkeypatch.setattr(trimesh.repair, "fill_holes", lambda mesh, **kwargs: False)
     box = trimesh.creation.box((0.06, 0.04, 0.05))
     path = _write_obj(tmp_path / "open.obj", trimesh.Trimesh(box.vertices, box.faces[2:], process=False))
     asset = load_object_asset(path)

@@ -4,9 +4,9 @@ Every object fits the Panda's 0.08 m finger opening along at least one axis. Siz
 (like YCB, i.e. ``scale="keep"``); densities of 400-900 kg/m^3 give masses of about 50-200 g.
 The shapes are low-poly (24-section cylinders, 2x subdivided spheres) so that the non-convex ones
 (L, T, U blocks, ring, cup, dumbbell) decompose in seconds with CoACD; the hulls are cached.
-Shapes are built from :mod:`trimesh.creation` primitives, prisms (extruded polygons,
-triangulated here by ear clipping, so neither shapely nor a boolean engine is needed) and
-solids of revolution, each a single closed surface.
+Shapes are built from :mod:`trimesh.creation` primitives, prisms (shapely polygons extruded by
+``extrude_polygon``, triangulated by mapbox-earcut) and solids of revolution (``revolve``), each
+a single closed surface.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import shapely.geometry
 import trimesh
 
 from .errors import ZeroGraspError
@@ -34,48 +35,9 @@ class _Spec:
     rgb: tuple[float, float, float]
 
 
-def _ear_clip(polygon_xy: np.ndarray) -> np.ndarray:
-    """Triangulate a simple polygon (no holes, no collinear runs) by ear clipping.
-
-    Args:
-        polygon_xy: Corners of shape (N, 2), in either winding order.
-
-    Returns:
-        Triangles of shape (N - 2, 3) int indexing ``polygon_xy``, counter-clockwise.
-    """
-    p = np.asarray(polygon_xy, dtype=np.float64)
-    signed_area = 0.5 * np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1])
-    ring = list(range(len(p))) if signed_area > 0 else list(range(len(p)))[::-1]
-
-    def cross(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-        return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
-
-    triangles = []
-    while len(ring) > 3:
-        for k in range(len(ring)):
-            i0, i1, i2 = ring[k - 1], ring[k], ring[(k + 1) % len(ring)]
-            a, b, c = p[i0], p[i1], p[i2]
-            if cross(a, b, c) <= 1e-12:  # reflex corner: not an ear
-                continue
-            if any(
-                cross(a, b, p[j]) >= 0 and cross(b, c, p[j]) >= 0 and cross(c, a, p[j]) >= 0
-                for j in ring
-                if j not in (i0, i1, i2)
-            ):
-                continue
-            triangles.append((i0, i1, i2))
-            ring.pop(k)
-            break
-        else:
-            raise AssertionError("ear clipping failed: polygon is not simple")
-    triangles.append(tuple(ring))
-    return np.array(triangles, dtype=np.int64)
-
-
 def _prism(polygon_xy_m: Sequence[tuple[float, float]], height_m: float) -> trimesh.Trimesh:
     """Extrude a simple polygon (x, y in [m]) along +z by ``height_m``; closed surface."""
-    poly = np.asarray(polygon_xy_m, dtype=np.float64)
-    return trimesh.creation.extrude_triangulation(poly, _ear_clip(poly), height_m)
+    return trimesh.creation.extrude_polygon(shapely.geometry.Polygon(polygon_xy_m), height_m)
 
 
 def _revolved(profile_rz_m: Sequence[tuple[float, float]]) -> trimesh.Trimesh:

@@ -5,44 +5,35 @@ the centre of mass, axes = the mesh's own axes, units = metres):
 
 * the visual / true surface (``vertices_m``, ``faces``), used for rendering and for metrics;
 * convex collision pieces (``hulls_m``) from a CoACD convex decomposition, cached on disk by
-  content hash (:func:`convex_decomposition`);
-* mass and inertia from the closed mesh and a uniform density.
+  content hash (:func:`~zerograsp_env.convex_decomposition.convex_decomposition`);
+* mass and inertia from the closed mesh and a uniform density
+  (:mod:`zerograsp_env.mesh_repair`).
 
-Meshes are repaired first: vertices merged (UV seams), degenerate and duplicate faces dropped,
-winding made consistent, simple holes closed with triangle fans, faces turned outward. If a mesh
-is still open after that, its mass, centre of mass and inertia are computed from its convex
-hull, which over-estimates the mass of non-convex shapes; the visual surface is kept as is.
-Repair is done here with numpy / scipy because trimesh's own ``fix_winding`` and ``fill_holes``
-need networkx, which this project does not depend on.
-
-Each edge-connected body of a mesh (a mug and its handle as two overlapping shells, the parts of
-a GLB scene) is decomposed on its own: CoACD on self-intersecting surfaces is slow and loose.
+Meshes are repaired first (:func:`~zerograsp_env.mesh_repair.repair_mesh`: vertices merged,
+degenerate and duplicate faces dropped, winding made consistent, holes closed, faces turned
+outward). If a mesh is still open after that, its mass, centre of mass and inertia are computed
+from its convex hull, which over-estimates the mass of non-convex shapes; the visual surface is
+kept as is.
 """
 
 from __future__ import annotations
 
 import hashlib
-import importlib.metadata
-import io
 import logging
-import time
-import warnings
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import coacd
 import numpy as np
 import trimesh
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import breadth_first_order, connected_components
-from scipy.spatial import ConvexHull, QhullError
 
-from .cache import atomic_write_bytes, cache_dir, content_hash
+from .convex_decomposition import MAX_HULL_VERTICES, convex_decomposition
 from .errors import AssetError, MeshLoadError, ZeroGraspError
+from .mesh_repair import mass_properties, repair_mesh
 
 __all__ = [
     "MESH_SUFFIXES",
+    "MAX_HULL_VERTICES",
     "ObjectAsset",
     "ObjectLoadConfig",
     "find_mesh_files",
@@ -59,13 +50,6 @@ SCALE_MODES = ("keep", "normalize")
 #: Longest extent [m] accepted with ``scale="keep"``: 5 mm .. 1 m covers everything a Panda can
 #: pick; anything outside is almost surely in millimetres / centimetres / arbitrary units.
 KEEP_EXTENT_RANGE_M = (0.005, 1.0)
-#: Upper bound on the vertex count of one collision hull. MuJoCo's own limit is far higher, but
-#: contact cost grows with hull size and ~200 vertices is visually indistinguishable at 5-15 cm.
-MAX_HULL_VERTICES = 200
-#: Volume ratio mesh / convex hull above which a mesh is treated as convex (one hull, no CoACD).
-_CONVEX_VOLUME_RATIO = 0.995
-#: Bump when the decomposition or hull clean-up changes, so old cache entries are not reused.
-_COACD_CACHE_VERSION = "zerograsp-coacd-v1"
 
 
 @dataclass(frozen=True, eq=False)
@@ -308,32 +292,13 @@ def make_object_asset(
     if not np.all(np.isfinite(vertices)):
         raise MeshLoadError(f"mesh {source!r} has NaN or infinite vertex coordinates")
     with np.errstate(divide="ignore", invalid="ignore"):  # degenerate meshes are caught below
-        work = _repaired(trimesh.Trimesh(vertices, np.array(mesh.faces), process=False))
+        work = repair_mesh(trimesh.Trimesh(vertices, np.array(mesh.faces), process=False))
     if len(work.faces) == 0:
         raise MeshLoadError(f"mesh {source!r} has only degenerate (zero-area) faces")
-    hull = _convex_hull_or_none(work.vertices)
-    extent = float(np.max(work.extents))
-    if hull is None or hull.volume <= 1e-6 * extent**3:
-        raise MeshLoadError(f"mesh {source!r} is degenerate: zero volume (flat or a line)")
+    # From the closed mesh, else (still open after repair) from its convex hull.
+    props = mass_properties(work, config.density_kg_m3, source)
 
-    # Mass properties: from the closed mesh, else (still open after repair) from its hull.
-    body = work if work.is_watertight and work.volume > 0.0 else hull
-    if body is hull:
-        _log.info("mesh %s is not watertight; mass and inertia from its convex hull", source)
-    props = trimesh.Trimesh(body.vertices, body.faces, process=False)
-    props.density = float(config.density_kg_m3)
-    mp = props.mass_properties
-    com = np.asarray(mp.center_mass, dtype=np.float64)
-    inertia = np.asarray(mp.inertia, dtype=np.float64)
-    inertia = 0.5 * (inertia + inertia.T)
-    mass = float(mp.mass)
-    if not (mass > 0.0 and np.all(np.linalg.eigvalsh(inertia) > 0.0)):
-        raise MeshLoadError(
-            f"mesh {source!r} has no usable mass properties (mass {mass:.3g} kg, inertia "
-            f"eigenvalues {np.linalg.eigvalsh(inertia)}); is it inside out or self-intersecting?"
-        )
-
-    work.apply_translation(-com)  # object frame: origin at the centre of mass
+    work.apply_translation(-props.center_of_mass_m)  # object frame: origin at the centre of mass
     hulls = convex_decomposition(
         work, threshold=config.coacd_threshold, max_convex_hulls=config.max_convex_hulls
     )
@@ -343,349 +308,15 @@ def make_object_asset(
         vertices_m=_frozen(work.vertices, np.float64),
         faces=_frozen(work.faces, np.int32),
         hulls_m=tuple(_frozen(h, np.float64) for h in hulls),
-        mass_kg=mass,
-        inertia_kg_m2=_frozen(inertia, np.float64),
+        mass_kg=props.mass_kg,
+        inertia_kg_m2=_frozen(props.inertia_kg_m2, np.float64),
         rgba=_frozen(color, np.float64),
         source=source,
     )
 
 
-def convex_decomposition(
-    mesh: trimesh.Trimesh, threshold: float = 0.05, max_convex_hulls: int = 16
-) -> tuple[np.ndarray, ...]:
-    """Convex pieces of a mesh, by CoACD, cached by content hash in ``cache_dir("coacd")``.
-
-    Each connected body of the mesh (e.g. a mug and a handle modelled as two overlapping shells)
-    is decomposed on its own, which is much faster and tighter than decomposing self-intersecting
-    surfaces. Per body:
-
-    * a convex or nearly convex body (watertight with volume >= 99.5 % of its hull, or whose hull
-      surface stays within ``threshold`` x its size of the body's surface) gets one piece, its
-      convex hull, without CoACD;
-    * otherwise CoACD runs on the body normalised to unit size (centred bounding box, longest
-      extent 1), so the cache entry does not depend on scale or position; pieces are scaled back.
-
-    Bodies whose hull volume is under 1 % of the total are left out (specks, scan debris), as
-    are all but the ``max_convex_hulls`` largest. The hull budget ``max_convex_hulls`` is shared:
-    each kept body gets ``min(4, max_convex_hulls // n_bodies)`` (at least 1) plus its
-    hull-volume share of the rest, so the result never has more than ``max_convex_hulls`` pieces.
-
-    Args:
-        mesh: Surface, any units and frame, with non-zero volume.
-        threshold: CoACD concavity threshold in (0, 1].
-        max_convex_hulls: Upper bound on the number of pieces.
-
-    Returns:
-        Pieces in the mesh's frame and units, each of shape (Vi, 3) float64 with
-        4 <= Vi <= ``MAX_HULL_VERTICES`` vertices that are all on the piece's hull and not
-        coplanar. Never empty: if nothing usable comes out, the mesh's convex hull.
-
-    Raises:
-        ValueError: The mesh is flat or degenerate (its convex hull has no volume).
-    """
-    mesh = trimesh.Trimesh(np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces), process=False)
-    whole = _clean_hull(mesh.vertices, min_volume=0.0)
-    if whole is None:
-        raise ValueError("convex_decomposition: the mesh is flat or degenerate (zero volume)")
-    bodies = _split_bodies(mesh)
-    volumes = [_hull_volume(b.vertices) for b in bodies]
-    kept = sorted(
-        ((v, i) for i, v in enumerate(volumes) if v > 0.0 and v >= 0.01 * sum(volumes)),
-        reverse=True,
-    )[:max_convex_hulls]
-    total = sum(v for v, _ in kept)
-    base = max(1, min(4, max_convex_hulls // max(1, len(kept))))
-    spare = max_convex_hulls - base * len(kept)
-    pieces: list[np.ndarray] = []
-    for volume, i in kept:
-        budget = base + int(spare * volume / total)
-        pieces += _decompose_body(bodies[i], threshold, budget)
-    if not pieces:
-        warnings.warn(
-            "convex decomposition produced no usable piece; using the mesh's convex hull",
-            RuntimeWarning,
-            stacklevel=2,
-        )
-        pieces = [whole]
-    return tuple(pieces)
-
-
-def _split_bodies(mesh: trimesh.Trimesh) -> list[trimesh.Trimesh]:
-    """Edge-connected pieces of a mesh (``Trimesh.split`` would try to repair them via networkx)."""
-    n = len(mesh.faces)
-    if n == 0:
-        return []
-    pairs = np.asarray(mesh.face_adjacency)
-    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-    count, labels = connected_components(graph, directed=False)
-    bodies = []
-    for label in range(count):
-        used, local = np.unique(mesh.faces[labels == label], return_inverse=True)
-        bodies.append(trimesh.Trimesh(mesh.vertices[used], local.reshape(-1, 3), process=False))
-    return bodies
-
-
-def _decompose_body(body: trimesh.Trimesh, threshold: float, max_hulls: int) -> list[np.ndarray]:
-    """Convex pieces of one connected body (its frame and units); [] if it is flat."""
-    vertices = np.asarray(body.vertices, dtype=np.float64)
-    faces = np.ascontiguousarray(body.faces, dtype=np.int32)
-    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
-    centre = 0.5 * (lo + hi)
-    scale = float(np.max(hi - lo))
-    if scale <= 0.0:
-        return []
-    # Rounding makes the key independent of last-bit differences from scaling / translating.
-    unit = np.ascontiguousarray(np.round((vertices - centre) / scale, 9) + 0.0)
-    whole = _clean_hull(unit)
-    if whole is None:
-        return []
-    unit_mesh = trimesh.Trimesh(unit, faces, process=False)
-    if unit_mesh.is_watertight and abs(unit_mesh.volume) >= _CONVEX_VOLUME_RATIO * _hull_volume(unit):
-        pieces = [whole]
-    else:
-        key = content_hash(
-            unit.tobytes(), faces.tobytes(), float(threshold), int(max_hulls),
-            _COACD_CACHE_VERSION, importlib.metadata.version("coacd"),
-        )
-        path = cache_dir("coacd") / f"{key}.npz"
-        pieces = _read_hulls(path)
-        if pieces is None:
-            if unit_mesh.is_watertight:
-                one_hull = _hull_hugs_surface(unit_mesh, whole, threshold)
-            else:  # holes are far from the surface, so ask whether the surface hugs the hull
-                one_hull = _surface_hugs_hull(unit, threshold)
-            if one_hull:
-                pieces = [whole]
-            else:
-                pieces = _run_coacd(unit, faces, threshold, max_hulls) or [whole]
-            _write_hulls(path, pieces)
-    return [p * scale + centre for p in pieces]
-
-
-def _hull_hugs_surface(unit_mesh: trimesh.Trimesh, hull_vertices: np.ndarray, tol: float) -> bool:
-    """Whether every sampled point of the convex hull's surface is within ``tol`` of the mesh.
-
-    Args:
-        unit_mesh: Surface normalised to unit size.
-        hull_vertices: Vertices of its convex hull, shape (H, 3).
-        tol: Largest allowed gap, in the unit-size frame (a fraction of the longest extent).
-    """
-    hull = _convex_hull_or_none(hull_vertices)
-    if hull is None:
-        return False
-    samples = trimesh.sample.sample_surface(hull, 1000, seed=0)[0]
-    points = np.vstack([samples, hull.triangles_center])
-    _, distance, _ = trimesh.proximity.closest_point(unit_mesh, points)
-    return bool(np.max(distance) <= tol)
-
-
-def _surface_hugs_hull(unit_vertices: np.ndarray, tol: float) -> bool:
-    """Whether every vertex lies within ``tol`` of its convex hull's boundary (unit-size frame).
-
-    Used for open surfaces, whose holes defeat :func:`_hull_hugs_surface`. It misjudges thin
-    open shells (a single-sided cup is "convex" if its wall is thinner than ``tol``).
-    """
-    hull = ConvexHull(unit_vertices)
-    normals, offsets = hull.equations[:, :3], hull.equations[:, 3]  # inside: n.x + d <= 0
-    for chunk in np.array_split(unit_vertices, max(1, len(unit_vertices) // 2048)):
-        depth = np.min(-(chunk @ normals.T + offsets), axis=1)  # distance to the boundary
-        if np.max(depth) > tol:
-            return False
-    return True
-
-
-def _hull_volume(points: np.ndarray) -> float:
-    try:
-        return float(ConvexHull(np.asarray(points, dtype=np.float64)).volume)
-    except (QhullError, ValueError):
-        return 0.0
-
-
 # --------------------------------------------------------------------------------------------
 # Helpers
-
-
-def _repaired(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
-    """Merge vertices, drop degenerate / duplicate faces, fix winding, fill holes, face outward.
-
-    Implemented here rather than with ``trimesh.repair.fix_winding`` / ``fill_holes``, which
-    need networkx (not a dependency of this project).
-    """
-    mesh.merge_vertices()  # no visuals attached, so UV seams do not keep vertices apart
-    mesh.update_faces(mesh.nondegenerate_faces())
-    mesh.update_faces(mesh.unique_faces())
-    mesh.remove_unreferenced_vertices()
-    if len(mesh.faces) == 0:
-        return mesh
-    if not mesh.is_winding_consistent:
-        _fix_winding(mesh)
-    if not mesh.is_watertight:
-        _fill_holes(mesh)
-    trimesh.repair.fix_inversion(mesh, multibody=True)  # uses scipy only
-    if mesh.is_watertight and mesh.volume < 0.0:
-        mesh.invert()
-    return mesh
-
-
-def _fix_winding(mesh: trimesh.Trimesh) -> None:
-    """Flip faces in place so that neighbours traverse their shared edge in opposite directions.
-
-    Breadth-first over the face-adjacency graph of each connected piece: a face is flipped iff
-    its parent ended up flipped XOR the two disagreed originally. Non-orientable meshes (Moebius)
-    keep some inconsistency, which only costs the watertight mass path.
-    """
-    faces = np.asarray(mesh.faces).copy()
-    pairs = np.asarray(mesh.face_adjacency)  # (P, 2) face indices
-    if len(pairs) == 0:
-        return
-    shared = np.asarray(mesh.face_adjacency_edges)  # (P, 2) vertex indices of the shared edge
-
-    def runs_forward(face_idx: np.ndarray) -> np.ndarray:  # does face traverse shared[0]->[1]?
-        f = faces[face_idx]  # (P, 3)
-        pos = np.argmax(f == shared[:, :1], axis=1)
-        return f[np.arange(len(f)), (pos + 1) % 3] == shared[:, 1]
-
-    disagree = runs_forward(pairs[:, 0]) == runs_forward(pairs[:, 1])
-    n = len(faces)
-    lookup = dict(zip(map(tuple, np.sort(pairs, axis=1).tolist()), disagree.tolist()))
-    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)).tocsr()
-    flip = np.zeros(n, dtype=bool)
-    _, labels = connected_components(graph, directed=False)
-    for root in np.unique(labels, return_index=True)[1]:
-        order, pred = breadth_first_order(graph, int(root), directed=False, return_predecessors=True)
-        for node in order[1:].tolist():
-            parent = int(pred[node])
-            key = (parent, node) if parent < node else (node, parent)
-            flip[node] = flip[parent] ^ lookup[key]
-    if flip.any():
-        faces[flip] = faces[flip][:, ::-1]
-        mesh.faces = faces
-
-
-def _fill_holes(mesh: trimesh.Trimesh) -> None:
-    """Close each simple boundary loop of a consistently wound mesh with a triangle fan.
-
-    Fans are exact for convex planar holes and a fair guess for small others. If the boundary
-    is not a set of simple loops (a vertex with two boundary edges leaving it), nothing is filled.
-    """
-    edges = np.asarray(mesh.edges)  # (3F, 2) directed, as wound in the faces
-    once = trimesh.grouping.group_rows(np.sort(edges, axis=1), require_count=1)
-    if len(once) < 3:
-        return
-    boundary = edges[once]
-    _, counts = np.unique(boundary[:, 0], return_counts=True)
-    if np.any(counts > 1):
-        return
-    following = dict(zip(boundary[:, 0].tolist(), boundary[:, 1].tolist()))
-    new_faces = []
-    unvisited = set(following)
-    while unvisited:
-        start = unvisited.pop()
-        loop = [start]
-        v = following[start]
-        while v != start and v in unvisited:
-            unvisited.discard(v)
-            loop.append(v)
-            v = following.get(v, -1)  # -1: the chain breaks, the loop stays open
-        if v != start or len(loop) < 3:
-            continue
-        # The boundary runs u->v in the existing faces, so new faces must run v->u.
-        new_faces += [(loop[0], loop[i + 1], loop[i]) for i in range(1, len(loop) - 1)]
-    if new_faces:
-        mesh.faces = np.vstack([mesh.faces, np.asarray(new_faces, dtype=np.int64)])
-
-
-def _convex_hull_or_none(points: np.ndarray) -> trimesh.Trimesh | None:
-    """Convex hull as a closed, outward-facing mesh, or None if the points are flat / too few."""
-    points = np.asarray(points, dtype=np.float64)
-    try:
-        hull = ConvexHull(points)
-    except (QhullError, ValueError):
-        return None
-    faces = hull.simplices.copy()
-    tri = points[faces]  # (F, 3, 3)
-    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    inward = np.einsum("ij,ij->i", normals, tri.mean(axis=1) - points[hull.vertices].mean(axis=0)) < 0
-    faces[inward] = faces[inward][:, ::-1]
-    mesh = trimesh.Trimesh(points, faces, process=False)
-    mesh.remove_unreferenced_vertices()
-    return mesh
-
-
-def _clean_hull(points: np.ndarray, min_volume: float = 1e-9) -> np.ndarray | None:
-    """Vertices of the convex hull of ``points`` (unit-size frame), at most MAX_HULL_VERTICES.
-
-    Returns ``None`` for degenerate pieces: fewer than 4 points, coplanar, or volume below
-    ``min_volume`` (in the unit-size frame: 1e-9 of the object's bounding cube).
-    """
-    points = np.asarray(points, dtype=np.float64)
-    if len(points) < 4 or not np.all(np.isfinite(points)):
-        return None
-    try:
-        hull = ConvexHull(points)
-    except (QhullError, ValueError):
-        return None
-    if hull.volume < min_volume:
-        return None
-    verts = points[hull.vertices]
-    if len(verts) > MAX_HULL_VERTICES:
-        verts = _farthest_point_subsample(verts, MAX_HULL_VERTICES)
-        try:
-            hull = ConvexHull(verts)
-        except (QhullError, ValueError):
-            return None
-        verts = verts[hull.vertices]
-    return np.ascontiguousarray(verts)
-
-
-def _farthest_point_subsample(points: np.ndarray, k: int) -> np.ndarray:
-    """``k`` of ``points`` spread out by greedy farthest-point sampling (deterministic)."""
-    chosen = [int(np.argmax(np.linalg.norm(points - points.mean(axis=0), axis=1)))]
-    dist = np.linalg.norm(points - points[chosen[0]], axis=1)
-    for _ in range(k - 1):
-        i = int(np.argmax(dist))
-        chosen.append(i)
-        dist = np.minimum(dist, np.linalg.norm(points - points[i], axis=1))
-    return points[np.sort(chosen)]
-
-
-def _run_coacd(
-    unit_vertices: np.ndarray, faces: np.ndarray, threshold: float, max_hulls: int
-) -> list[np.ndarray]:
-    coacd.set_log_level("error")
-    t0 = time.perf_counter()
-    parts = coacd.run_coacd(
-        coacd.Mesh(unit_vertices, faces),
-        threshold=float(threshold),
-        max_convex_hull=int(max_hulls),
-        seed=0,  # deterministic decomposition
-    )
-    pieces = [h for h in (_clean_hull(np.asarray(v)) for v, _ in parts) if h is not None]
-    _log.info(
-        "CoACD: %d faces -> %d hulls (%d usable) in %.2f s",
-        len(faces), len(parts), len(pieces), time.perf_counter() - t0,
-    )
-    return pieces
-
-
-def _read_hulls(path: Path) -> list[np.ndarray] | None:
-    if not path.is_file():
-        return None
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            pieces = [np.asarray(data[f"hull_{i}"], dtype=np.float64) for i in range(len(data.files))]
-    except Exception:  # corrupt or foreign file: recompute and overwrite
-        _log.warning("ignoring unreadable CoACD cache entry %s", path)
-        return None
-    if not pieces or any(p.ndim != 2 or p.shape[1] != 3 or len(p) < 4 for p in pieces):
-        return None
-    return pieces
-
-
-def _write_hulls(path: Path, pieces: Iterable[np.ndarray]) -> None:
-    buf = io.BytesIO()
-    np.savez(buf, **{f"hull_{i}": p for i, p in enumerate(pieces)})
-    atomic_write_bytes(path, buf.getvalue())
 
 
 def _mesh_color(mesh: trimesh.Trimesh) -> np.ndarray | None:

@@ -1,0 +1,251 @@
+"""Convex collision pieces of a mesh: CoACD, a content-hash disk cache and hull clean-up.
+
+Each edge-connected body of a mesh (a mug and its handle as two overlapping shells, the parts of
+a GLB scene) is decomposed on its own: CoACD on self-intersecting surfaces is slow and loose.
+
+``coacd`` is imported only when CoACD actually runs: its shared library breaks urdfdom's number
+parsing if it is loaded before Pinocchio (see ``zerograsp_env/__init__.py``).
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import io
+import logging
+import time
+import warnings
+from collections.abc import Iterable
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from scipy.spatial import ConvexHull, QhullError
+
+from .cache import atomic_write_bytes, cache_dir, content_hash
+from .mesh_repair import convex_hull_or_none
+
+__all__ = ["MAX_HULL_VERTICES", "convex_decomposition"]
+
+_log = logging.getLogger(__name__)
+
+#: Upper bound on the vertex count of one collision hull. MuJoCo's own limit is far higher, but
+#: contact cost grows with hull size and ~200 vertices is visually indistinguishable at 5-15 cm.
+MAX_HULL_VERTICES = 200
+#: Volume ratio mesh / convex hull above which a mesh is treated as convex (one hull, no CoACD).
+_CONVEX_VOLUME_RATIO = 0.995
+#: Bump when the decomposition or hull clean-up changes, so old cache entries are not reused.
+_COACD_CACHE_VERSION = "zerograsp-coacd-v2"
+
+
+def convex_decomposition(
+    mesh: trimesh.Trimesh, threshold: float = 0.05, max_convex_hulls: int = 16
+) -> tuple[np.ndarray, ...]:
+    """Convex pieces of a mesh, by CoACD, cached by content hash in ``cache_dir("coacd")``.
+
+    Each connected body of the mesh (e.g. a mug and a handle modelled as two overlapping shells)
+    is decomposed on its own, which is much faster and tighter than decomposing self-intersecting
+    surfaces. Per body:
+
+    * a convex or nearly convex body (watertight with volume >= 99.5 % of its hull, or whose hull
+      surface stays within ``threshold`` x its size of the body's surface) gets one piece, its
+      convex hull, without CoACD;
+    * otherwise CoACD runs on the body normalised to unit size (centred bounding box, longest
+      extent 1), so the cache entry does not depend on scale or position; pieces are scaled back.
+
+    Bodies whose hull volume is under 1 % of the total are left out (specks, scan debris), as
+    are all but the ``max_convex_hulls`` largest. The hull budget ``max_convex_hulls`` is shared:
+    each kept body gets ``min(4, max_convex_hulls // n_bodies)`` (at least 1) plus its
+    hull-volume share of the rest, so the result never has more than ``max_convex_hulls`` pieces.
+
+    Args:
+        mesh: Surface, any units and frame, with non-zero volume.
+        threshold: CoACD concavity threshold in (0, 1].
+        max_convex_hulls: Upper bound on the number of pieces.
+
+    Returns:
+        Pieces in the mesh's frame and units, each of shape (Vi, 3) float64 with
+        4 <= Vi <= ``MAX_HULL_VERTICES`` vertices that are all on the piece's hull and not
+        coplanar. Never empty: if nothing usable comes out, the mesh's convex hull.
+
+    Raises:
+        ValueError: The mesh is flat or degenerate (its convex hull has no volume).
+    """
+    mesh = trimesh.Trimesh(np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces), process=False)
+    whole = _clean_hull(mesh.vertices, min_volume=0.0)
+    if whole is None:
+        raise ValueError("convex_decomposition: the mesh is flat or degenerate (zero volume)")
+    # Edge-connected bodies as given: repair=False, so split does not fill their holes.
+    bodies = mesh.split(only_watertight=False, repair=False)
+    volumes = [_hull_volume(b.vertices) for b in bodies]
+    kept = sorted(
+        ((v, i) for i, v in enumerate(volumes) if v > 0.0 and v >= 0.01 * sum(volumes)),
+        reverse=True,
+    )[:max_convex_hulls]
+    total = sum(v for v, _ in kept)
+    base = max(1, min(4, max_convex_hulls // max(1, len(kept))))
+    spare = max_convex_hulls - base * len(kept)
+    pieces: list[np.ndarray] = []
+    for volume, i in kept:
+        budget = base + int(spare * volume / total)
+        pieces += _decompose_body(bodies[i], threshold, budget)
+    if not pieces:
+        warnings.warn(
+            "convex decomposition produced no usable piece; using the mesh's convex hull",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+        pieces = [whole]
+    return tuple(pieces)
+
+
+def _decompose_body(body: trimesh.Trimesh, threshold: float, max_hulls: int) -> list[np.ndarray]:
+    """Convex pieces of one connected body (its frame and units); [] if it is flat."""
+    vertices = np.asarray(body.vertices, dtype=np.float64)
+    faces = np.ascontiguousarray(body.faces, dtype=np.int32)
+    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    scale = float(np.max(hi - lo))
+    if scale <= 0.0:
+        return []
+    # Rounding makes the key independent of last-bit differences from scaling / translating.
+    unit = np.ascontiguousarray(np.round((vertices - centre) / scale, 9) + 0.0)
+    whole = _clean_hull(unit)
+    if whole is None:
+        return []
+    unit_mesh = trimesh.Trimesh(unit, faces, process=False)
+    if unit_mesh.is_watertight and abs(unit_mesh.volume) >= _CONVEX_VOLUME_RATIO * _hull_volume(unit):
+        pieces = [whole]
+    else:
+        key = content_hash(
+            unit.tobytes(), faces.tobytes(), float(threshold), int(max_hulls),
+            _COACD_CACHE_VERSION, importlib.metadata.version("coacd"),
+        )
+        path = cache_dir("coacd") / f"{key}.npz"
+        pieces = _read_hulls(path)
+        if pieces is None:
+            if unit_mesh.is_watertight:
+                one_hull = _hull_hugs_surface(unit_mesh, whole, threshold)
+            else:  # holes are far from the surface, so ask whether the surface hugs the hull
+                one_hull = _surface_hugs_hull(unit, threshold)
+            if one_hull:
+                pieces = [whole]
+            else:
+                pieces = _run_coacd(unit, faces, threshold, max_hulls) or [whole]
+            _write_hulls(path, pieces)
+    return [p * scale + centre for p in pieces]
+
+
+def _hull_hugs_surface(unit_mesh: trimesh.Trimesh, hull_vertices: np.ndarray, tol: float) -> bool:
+    """Whether every sampled point of the convex hull's surface is within ``tol`` of the mesh.
+
+    Args:
+        unit_mesh: Surface normalised to unit size.
+        hull_vertices: Vertices of its convex hull, shape (H, 3).
+        tol: Largest allowed gap, in the unit-size frame (a fraction of the longest extent).
+    """
+    hull = convex_hull_or_none(hull_vertices)
+    if hull is None:
+        return False
+    samples = trimesh.sample.sample_surface(hull, 1000, seed=0)[0]
+    points = np.vstack([samples, hull.triangles_center])
+    _, distance, _ = trimesh.proximity.closest_point(unit_mesh, points)
+    return bool(np.max(distance) <= tol)
+
+
+def _surface_hugs_hull(unit_vertices: np.ndarray, tol: float) -> bool:
+    """Whether every vertex lies within ``tol`` of its convex hull's boundary (unit-size frame).
+
+    Used for open surfaces, whose holes defeat :func:`_hull_hugs_surface`. It misjudges thin
+    open shells (a single-sided cup is "convex" if its wall is thinner than ``tol``).
+    """
+    hull = ConvexHull(unit_vertices)
+    normals, offsets = hull.equations[:, :3], hull.equations[:, 3]  # inside: n.x + d <= 0
+    for chunk in np.array_split(unit_vertices, max(1, len(unit_vertices) // 2048)):
+        depth = np.min(-(chunk @ normals.T + offsets), axis=1)  # distance to the boundary
+        if np.max(depth) > tol:
+            return False
+    return True
+
+
+def _hull_volume(points: np.ndarray) -> float:
+    try:
+        return float(ConvexHull(np.asarray(points, dtype=np.float64)).volume)
+    except (QhullError, ValueError):
+        return 0.0
+
+def _clean_hull(points: np.ndarray, min_volume: float = 1e-9) -> np.ndarray | None:
+    """Vertices of the convex hull of ``points`` (unit-size frame), at most MAX_HULL_VERTICES.
+
+    Returns ``None`` for degenerate pieces: fewer than 4 points, coplanar, or volume below
+    ``min_volume`` (in the unit-size frame: 1e-9 of the object's bounding cube).
+    """
+    points = np.asarray(points, dtype=np.float64)
+    if len(points) < 4 or not np.all(np.isfinite(points)):
+        return None
+    try:
+        hull = ConvexHull(points)
+    except (QhullError, ValueError):
+        return None
+    if hull.volume < min_volume:
+        return None
+    verts = points[hull.vertices]
+    if len(verts) > MAX_HULL_VERTICES:
+        verts = _farthest_point_subsample(verts, MAX_HULL_VERTICES)
+        try:
+            hull = ConvexHull(verts)
+        except (QhullError, ValueError):
+            return None
+        verts = verts[hull.vertices]
+    return np.ascontiguousarray(verts)
+
+
+def _farthest_point_subsample(points: np.ndarray, k: int) -> np.ndarray:
+    """``k`` of ``points`` spread out by greedy farthest-point sampling (deterministic)."""
+    chosen = [int(np.argmax(np.linalg.norm(points - points.mean(axis=0), axis=1)))]
+    dist = np.linalg.norm(points - points[chosen[0]], axis=1)
+    for _ in range(k - 1):
+        i = int(np.argmax(dist))
+        chosen.append(i)
+        dist = np.minimum(dist, np.linalg.norm(points - points[i], axis=1))
+    return points[np.sort(chosen)]
+
+
+def _run_coacd(
+    unit_vertices: np.ndarray, faces: np.ndarray, threshold: float, max_hulls: int
+) -> list[np.ndarray]:
+    import coacd  # lazily, see the module docstring
+
+    coacd.set_log_level("error")
+    t0 = time.perf_counter()
+    parts = coacd.run_coacd(
+        coacd.Mesh(unit_vertices, faces),
+        threshold=float(threshold),
+        max_convex_hull=int(max_hulls),
+        seed=0,  # deterministic decomposition
+    )
+    pieces = [h for h in (_clean_hull(np.asarray(v)) for v, _ in parts) if h is not None]
+    _log.info(
+        "CoACD: %d faces -> %d hulls (%d usable) in %.2f s",
+        len(faces), len(parts), len(pieces), time.perf_counter() - t0,
+    )
+    return pieces
+
+
+def _read_hulls(path: Path) -> list[np.ndarray] | None:
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            pieces = [np.asarray(data[f"hull_{i}"], dtype=np.float64) for i in range(len(data.files))]
+    except Exception:  # corrupt or foreign file: recompute and overwrite
+        _log.warning("ignoring unreadable CoACD cache entry %s", path)
+        return None
+    if not pieces or any(p.ndim != 2 or p.shape[1] != 3 or len(p) < 4 for p in pieces):
+        return None
+    return pieces
+
+
+def _write_hulls(path: Path, pieces: Iterable[np.ndarray]) -> None:
+    buf = io.BytesIO()
+    np.savez(buf, **{f"hull_{i}": p for i, p in enumerate(pieces)})
+    atomic_write_bytes(path, buf.getvalue())
