@@ -54,7 +54,7 @@ VISUAL_GROUP = 2
 # Finger tendon servo: stiff enough to saturate the force limit 1.4 mm (per finger) past contact.
 _FINGER_KP = 100_000.0
 _FINGER_KV = 200.0
-_PAD_FRICTION = (1.5, 0.02, 0.0005)  # sliding, torsional, rolling
+_PAD_FRICTION = (1.2, 0.005, 0.0001)  # sliding, torsional [m], rolling [m]: rubber pads
 
 
 def build_robot_spec() -> mujoco.MjSpec:

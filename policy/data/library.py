@@ -1,0 +1,443 @@
+"""A procedural object library with stable ids and train / val / test splits.
+
+Object ``<family>_<index:04d>`` is the ``index``-th member of a shape family
+(:mod:`policy.data.shapes`); families are assigned round-robin, so the default 330 objects are
+30 per family. Every random draw of an object (shape, colour, density) is seeded from
+``(config.seed, object_id)`` through :class:`numpy.random.SeedSequence` and a SHA-256 of the id,
+so an id always gives the same object, in any process and whatever ``num_objects`` is.
+
+Splits are stratified by family: within a family, objects are ranked by a hash of
+``(seed, object_id)`` and the first ranks go to test, then val, the rest to train, in
+``split_fractions`` proportions (at least one object per split when the family is large
+enough). Each split thus holds every family and no id is in two splits.
+
+:meth:`ObjectLibrary.export` writes ``<out>/<split>/<object_id>.obj`` (+ ``.mtl`` with the
+colour), so a split folder can be the env's ``object_dir`` (``scale="keep"``: metres), and
+``<out>/library.json``. :func:`prepare_library` also computes every CoACD decomposition in
+parallel processes, which fills the content-hash cache the env reads.
+
+CLI::
+
+    python -m policy.data.library --out DIR [--num-objects 330] [--seed 0] [--workers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import multiprocessing
+import os
+import statistics
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from zerograsp_env.errors import ZeroGraspError
+from zerograsp_env.objects import ObjectAsset, ObjectLoadConfig, load_object_asset, make_object_asset
+
+from .shapes import FAMILIES, generate_shape, shape_rgba
+
+__all__ = ["SPLITS", "LibraryEntry", "LibraryConfig", "ObjectLibrary", "prepare_library"]
+
+SPLITS: tuple[str, ...] = ("train", "val", "test")
+_STREAM_SHAPE, _STREAM_DENSITY = 0, 1  # independent random streams per object
+
+
+@dataclass(frozen=True)
+class LibraryEntry:
+    """One object of the library.
+
+    Attributes:
+        object_id: Stable id ``<family>_<index:04d>``, e.g. ``"bottle_0007"``.
+        family: Shape family (one of :data:`policy.data.shapes.FAMILIES`).
+        index: Index within the family.
+        split: ``"train"``, ``"val"`` or ``"test"``.
+    """
+
+    object_id: str
+    family: str
+    index: int
+    split: str
+
+
+@dataclass(frozen=True)
+class LibraryConfig:
+    """Which objects the library holds.
+
+    Attributes:
+        num_objects: Number of objects, spread round-robin over ``families``.
+        seed: Library seed; with the id it determines every object.
+        split_fractions: (train, val, test) fractions, non-negative, summing to 1.
+        density_range_kg_m3: (min, max) uniform density in [kg/m^3], drawn per object.
+        families: Shape families to use, a subset of :data:`~policy.data.shapes.FAMILIES`.
+    """
+
+    num_objects: int = 330
+    seed: int = 0
+    split_fractions: tuple[float, float, float] = (0.8, 0.1, 0.1)
+    density_range_kg_m3: tuple[float, float] = (300.0, 900.0)
+    families: tuple[str, ...] = FAMILIES
+
+    def __post_init__(self) -> None:
+        unknown = [f for f in self.families if f not in FAMILIES]
+        if unknown or not self.families or len(set(self.families)) != len(self.families):
+            raise ZeroGraspError(
+                f"families must be distinct names from {list(FAMILIES)}, got {list(self.families)}"
+            )
+        if self.num_objects < 1:
+            raise ZeroGraspError(f"num_objects must be >= 1, got {self.num_objects}")
+        fractions = np.asarray(self.split_fractions, dtype=np.float64)
+        if fractions.shape != (3,) or np.any(fractions < 0) or not np.isclose(fractions.sum(), 1.0):
+            raise ZeroGraspError(
+                f"split_fractions must be 3 non-negative numbers (train, val, test) summing to 1, "
+                f"got {self.split_fractions}"
+            )
+        lo, hi = self.density_range_kg_m3
+        if not 0.0 < lo <= hi:
+            raise ZeroGraspError(f"density_range_kg_m3 must satisfy 0 < min <= max, got {(lo, hi)}")
+
+
+class ObjectLibrary:
+    """The objects of a :class:`LibraryConfig`, generated on demand (and cached per instance).
+
+    Args:
+        config: Size, seed, splits and densities of the library.
+    """
+
+    def __init__(self, config: LibraryConfig = LibraryConfig()) -> None:
+        self.config = config
+        n_fam = len(config.families)
+        members: dict[str, list[str]] = {f: [] for f in config.families}
+        for i in range(config.num_objects):
+            family = config.families[i % n_fam]
+            members[family].append(f"{family}_{i // n_fam:04d}")
+        split_of: dict[str, str] = {}
+        for family, ids in members.items():
+            ranked = sorted(ids, key=lambda oid: hashlib.sha256(f"{config.seed}:{oid}".encode()).hexdigest())
+            n_train, n_val, n_test = _split_counts(len(ranked), config.split_fractions)
+            for rank, oid in enumerate(ranked):
+                split_of[oid] = "test" if rank < n_test else "val" if rank < n_test + n_val else "train"
+        self._entries = [
+            LibraryEntry(object_id=oid, family=oid.rsplit("_", 1)[0], index=int(oid.rsplit("_", 1)[1]),
+                         split=split_of[oid])
+            for oid in (f"{config.families[i % n_fam]}_{i // n_fam:04d}" for i in range(config.num_objects))
+        ]
+        self._by_id = {e.object_id: e for e in self._entries}
+        self._meshes: dict[str, tuple[trimesh.Trimesh, np.ndarray]] = {}
+
+    @property
+    def entries(self) -> list[LibraryEntry]:
+        """All entries, in id order (round-robin over families)."""
+        return list(self._entries)
+
+    def ids(self, split: str | None = None) -> list[str]:
+        """Object ids of one split, or of all objects with ``split=None``.
+
+        Raises:
+            ZeroGraspError: Unknown split; the message lists the valid ones.
+        """
+        if split is not None and split not in SPLITS:
+            raise ZeroGraspError(f"unknown split {split!r}; available: {list(SPLITS)}")
+        return [e.object_id for e in self._entries if split is None or e.split == split]
+
+    def entry(self, object_id: str) -> LibraryEntry:
+        """The entry of ``object_id``.
+
+        Raises:
+            ZeroGraspError: The id is not in this library (the message names it).
+        """
+        try:
+            return self._by_id[object_id]
+        except KeyError:
+            examples = [e.object_id for e in self._entries[:3]]
+            raise ZeroGraspError(
+                f"unknown object id {object_id!r}: this library has {len(self._entries)} objects "
+                f"'<family>_<index:04d>' with families {list(self.config.families)} "
+                f"(e.g. {examples})"
+            ) from None
+
+    def mesh(self, object_id: str) -> tuple[trimesh.Trimesh, np.ndarray]:
+        """Surface and colour of an object; the same id always gives the same mesh.
+
+        Returns:
+            A fresh copy of the watertight surface in [m] (z-up, base at z = 0, centred in x/y)
+            and its rgba of shape (4,) float64 in [0, 1].
+        """
+        entry = self.entry(object_id)
+        if object_id not in self._meshes:
+            mesh = generate_shape(entry.family, self._rng(object_id, _STREAM_SHAPE))
+            self._meshes[object_id] = (mesh, shape_rgba(mesh))
+        mesh, rgba = self._meshes[object_id]
+        return mesh.copy(), rgba.copy()
+
+    def density_kg_m3(self, object_id: str) -> float:
+        """The object's uniform density in [kg/m^3], drawn from ``config.density_range_kg_m3``."""
+        self.entry(object_id)
+        return float(self._rng(object_id, _STREAM_DENSITY).uniform(*self.config.density_range_kg_m3))
+
+    def asset(self, object_id: str, load_config: ObjectLoadConfig | None = None) -> ObjectAsset:
+        """The object ready for the scene (mass properties, CoACD hulls from the cache).
+
+        Args:
+            object_id: Library id; it becomes the asset's name.
+            load_config: Decomposition settings (default :class:`ObjectLoadConfig`); its density
+                is replaced by the object's own (:meth:`density_kg_m3`), its scale is unused.
+        """
+        mesh, rgba = self.mesh(object_id)
+        config = dataclasses.replace(
+            load_config or ObjectLoadConfig(), density_kg_m3=self.density_kg_m3(object_id)
+        )
+        return make_object_asset(mesh, name=object_id, source=f"library:{object_id}", config=config, rgba=rgba)
+
+    def export(self, out_dir: str | Path, split: str | None = None) -> list[Path]:
+        """Write the objects of one split (or all) as metric OBJ + MTL files.
+
+        Files go to ``<out_dir>/<split>/<object_id>.obj`` (and ``.mtl``, the colour as ``Kd``);
+        ``<out_dir>/library.json`` lists every object (id, family, index, split, density, rgba,
+        file) and the config. Vertices are written with 6 decimals, which is exact: shapes are
+        rounded to micrometres, so a file reads back into the same mesh (and CoACD cache entry).
+
+        Returns:
+            The OBJ paths written, in id order.
+        """
+        out = Path(out_dir)
+        ids = self.ids(split)
+        paths = []
+        for object_id in ids:
+            entry = self._by_id[object_id]
+            mesh, rgba = self.mesh(object_id)
+            paths.append(_write_obj(out / entry.split / f"{object_id}.obj", mesh, rgba, object_id))
+        objects = [
+            {
+                **dataclasses.asdict(e),
+                "file": f"{e.split}/{e.object_id}.obj",  # written only if its split was exported
+                "density_kg_m3": round(self.density_kg_m3(e.object_id), 3),
+                "rgba": [float(c) for c in self.mesh(e.object_id)[1]],
+            }
+            for e in self._entries
+        ]
+        index = {
+            "format": "zerograsp-object-library-v1",
+            "config": dataclasses.asdict(self.config),
+            "families": list(self.config.families),
+            "splits": {s: self.ids(s) for s in SPLITS},
+            "objects": objects,
+        }
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "library.json").write_text(json.dumps(index, indent=1))
+        return paths
+
+    def _rng(self, object_id: str, stream: int) -> np.random.Generator:
+        digest = int.from_bytes(hashlib.sha256(object_id.encode()).digest()[:16], "little")
+        return np.random.default_rng(np.random.SeedSequence([self.config.seed, digest], spawn_key=(stream,)))
+
+
+def _split_counts(n: int, fractions: tuple[float, float, float]) -> tuple[int, int, int]:
+    """(train, val, test) counts for ``n`` objects; every split with a positive fraction gets at
+    least one object while that leaves one for train."""
+    f_train, f_val, f_test = fractions
+    n_val = int(round(n * f_val))
+    n_test = int(round(n * f_test))
+    if f_val > 0 and n_val == 0 and n >= 2:
+        n_val = 1
+    if f_test > 0 and n_test == 0 and n - n_val >= 2:
+        n_test = 1
+    if f_train > 0:  # keep at least one for train
+        while n_val + n_test >= n and (n_val or n_test):
+            if n_val >= n_test:
+                n_val -= 1
+            else:
+                n_test -= 1
+    n_test = min(n_test, n - n_val)
+    return n - n_val - n_test, n_val, n_test
+
+
+def _write_obj(path: Path, mesh: trimesh.Trimesh, rgba: np.ndarray, name: str) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    r, g, b, a = (float(c) for c in rgba)
+    path.with_suffix(".mtl").write_text(
+        f"newmtl {name}\nKa 0 0 0\nKd {r:.4f} {g:.4f} {b:.4f}\nKs 0 0 0\nd {a:.4f}\nillum 1\n"
+    )
+    lines = [f"# ZeroGrasp-Sim object library: {name}, metres, z-up", f"mtllib {path.with_suffix('.mtl').name}",
+             f"o {name}"]
+    lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in np.asarray(mesh.vertices)]
+    lines.append(f"usemtl {name}")
+    lines += [f"f {i + 1} {j + 1} {k + 1}" for i, j, k in np.asarray(mesh.faces)]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+# --------------------------------------------------------------------------------------------
+# Preparing a library: export + all convex decompositions
+
+
+def _init_worker() -> None:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core per worker process
+
+
+def _decompose_one(path: str, object_id: str, load_config: ObjectLoadConfig) -> tuple[str, int, float, str | None]:
+    """Load one exported file as the env would (fills the CoACD cache): (id, hulls, s, error)."""
+    t0 = time.perf_counter()
+    try:
+        asset = load_object_asset(path, load_config, name=object_id)
+    except ZeroGraspError as exc:
+        return object_id, 0, time.perf_counter() - t0, str(exc)
+    return object_id, len(asset.hulls_m), time.perf_counter() - t0, None
+
+
+def prepare_library(
+    out_dir: str | Path,
+    config: LibraryConfig = LibraryConfig(),
+    workers: int = 2,
+    progress: bool = True,
+    load_config: ObjectLoadConfig | None = None,
+) -> dict:
+    """Export every object and compute every CoACD decomposition (warming the cache).
+
+    Decompositions run in ``workers`` spawned processes (inline with ``workers <= 1``), on the
+    exported files exactly as the env loads them, so its later loads are cache hits.
+
+    Args:
+        out_dir: Output folder (see :meth:`ObjectLibrary.export`).
+        config: The library.
+        workers: Number of worker processes.
+        progress: Show a tqdm progress bar.
+        load_config: Decomposition settings the env will use; default ``ObjectLoadConfig()``
+            (``scale="keep"``). Densities are the objects' own.
+
+    Returns:
+        Stats (also written to ``<out_dir>/prepare_stats.json``): ``objects_per_family``,
+        ``objects_per_split``, ``hulls_per_object`` {id: n}, ``hulls_median``, ``hulls_max``,
+        ``seconds_per_object`` {id: s}, ``decompose_seconds_per_family`` (summed worker time),
+        ``decompose_seconds_total``, ``export_seconds``, ``wall_seconds`` and ``failures``
+        {id: message}.
+    """
+    from tqdm import tqdm
+
+    t_start = time.perf_counter()
+    library = ObjectLibrary(config)
+    paths = library.export(out_dir)
+    t_export = time.perf_counter() - t_start
+    base = load_config or ObjectLoadConfig()
+    jobs = [
+        (str(p), e.object_id, dataclasses.replace(base, scale="keep", density_kg_m3=library.density_kg_m3(e.object_id)))
+        for p, e in zip(paths, library.entries)
+    ]
+    results = []
+    with tqdm(total=len(jobs), desc="CoACD", unit="obj", disable=not progress) as bar:
+        if workers <= 1:
+            for job in jobs:
+                results.append(_decompose_one(*job))
+                bar.update()
+        else:
+            context = multiprocessing.get_context("spawn")
+            with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker) as pool:
+                for future in as_completed([pool.submit(_decompose_one, *job) for job in jobs]):
+                    results.append(future.result())
+                    bar.update()
+    results.sort()
+    family_of = {e.object_id: e.family for e in library.entries}
+    hulls = {oid: n for oid, n, _, err in results if err is None}
+    seconds = {oid: round(s, 3) for oid, _, s, _ in results}
+    per_family_s: dict[str, float] = {f: 0.0 for f in config.families}
+    for oid, s in seconds.items():
+        per_family_s[family_of[oid]] += s
+    stats = {
+        "num_objects": config.num_objects,
+        "objects_per_family": {f: sum(1 for e in library.entries if e.family == f) for f in config.families},
+        "objects_per_split": {s: len(library.ids(s)) for s in SPLITS},
+        "hulls_per_object": hulls,
+        "hulls_median": float(statistics.median(hulls.values())) if hulls else 0.0,
+        "hulls_max": max(hulls.values(), default=0),
+        "seconds_per_object": seconds,
+        "decompose_seconds_per_family": {f: round(s, 2) for f, s in per_family_s.items()},
+        "decompose_seconds_total": round(sum(seconds.values()), 2),
+        "export_seconds": round(t_export, 2),
+        "wall_seconds": round(time.perf_counter() - t_start, 2),
+        "failures": {oid: err for oid, _, _, err in results if err is not None},
+    }
+    (Path(out_dir) / "prepare_stats.json").write_text(json.dumps(stats, indent=1))
+    return stats
+
+
+def render_preview(library: ObjectLibrary, object_ids: list[str], path: str | Path, cols: int = 6) -> Path:
+    """Render objects on a grid (MuJoCo offscreen, needs ``MUJOCO_GL``) to a PNG at ``path``."""
+    import mujoco
+    from PIL import Image
+
+    spacing, width, height = 0.26, 1500, 1000
+    rows = -(-len(object_ids) // cols)
+    spec = mujoco.MjSpec()
+    spec.visual.global_.offwidth, spec.visual.global_.offheight = width, height
+    spec.visual.headlight.ambient = [0.35] * 3
+    spec.visual.headlight.diffuse = [0.5] * 3
+    world = spec.worldbody
+    world.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[1.5, 1.5, 0.01], rgba=[0.85, 0.85, 0.85, 1])
+    world.add_light(pos=[0, -1, 3], dir=[0, 0.3, -1], diffuse=[0.6] * 3, castshadow=True)
+    for i, object_id in enumerate(object_ids):
+        mesh, rgba = library.mesh(object_id)
+        spec.add_mesh(name=object_id, uservert=mesh.vertices.astype(np.float32).ravel().tolist(),
+                      userface=mesh.faces.astype(np.int32).ravel().tolist())
+        row, col = divmod(i, cols)
+        pos = [(col - (cols - 1) / 2) * spacing, ((rows - 1) / 2 - row) * spacing, 0.0]
+        world.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=object_id, pos=pos, rgba=rgba.tolist())
+    # Camera 40 deg below the horizontal-ish (view axis (0, 0.64, -0.77)), fovy 40 deg at a 3:2
+    # aspect (horizontal half-angle 28.6 deg): far enough to see the whole grid plus a margin.
+    half_w, half_d = 0.5 * cols * spacing + 0.1, 0.5 * rows * spacing + 0.1
+    distance = 1.1 * max(half_w / np.tan(np.radians(28.6)), half_d / np.tan(np.radians(20.0)) * 0.8)
+    world.add_camera(name="top", pos=[0, -0.64 * distance, 0.77 * distance], xyaxes=[1, 0, 0, 0, 0.77, 0.64], fovy=40)
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    with mujoco.Renderer(model, height, width) as renderer:
+        renderer.update_scene(data, camera="top")
+        image = renderer.render()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(image).save(path)
+    return path
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], prog="python -m policy.data.library")
+    parser.add_argument("--out", required=True, help="output folder")
+    parser.add_argument("--num-objects", type=int, default=LibraryConfig.num_objects)
+    parser.add_argument("--seed", type=int, default=LibraryConfig.seed)
+    parser.add_argument("--workers", type=int, default=2, help="CoACD worker processes")
+    parser.add_argument("--no-decompose", action="store_true", help="only export the files")
+    parser.add_argument("--preview", default=None, help="also render the first 24 objects (2 or 3 per family) to this PNG")
+    args = parser.parse_args(argv)
+    config = LibraryConfig(num_objects=args.num_objects, seed=args.seed)
+    if args.preview:
+        os.environ.setdefault("MUJOCO_GL", "egl")
+        library = ObjectLibrary(config)
+        ids = [e.object_id for e in library.entries[:24]]
+        ids = sorted(ids, key=lambda oid: config.families.index(library.entry(oid).family))
+        print(f"preview: {render_preview(library, ids, args.preview)}")
+    if args.no_decompose:
+        paths = ObjectLibrary(config).export(args.out)
+        print(f"exported {len(paths)} objects to {args.out}")
+        return
+    stats = prepare_library(args.out, config, workers=args.workers)
+    hulls = list(stats["hulls_per_object"].values())
+    print(f"objects per family: {stats['objects_per_family']}")
+    print(f"objects per split:  {stats['objects_per_split']}")
+    print(f"hulls per object: median {stats['hulls_median']:g}, max {stats['hulls_max']}, "
+          f"mean {np.mean(hulls) if hulls else 0:.1f}")
+    print("decomposition seconds per family (summed over workers):")
+    for family, s in stats["decompose_seconds_per_family"].items():
+        n = stats["objects_per_family"][family]
+        print(f"  {family:13s} {s:8.1f} s  ({s / max(n, 1):.1f} s/object)")
+    print(f"total {stats['decompose_seconds_total']:.1f} s of worker time, wall {stats['wall_seconds']:.1f} s")
+    if stats["failures"]:
+        print(f"FAILED ({len(stats['failures'])}): {stats['failures']}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,101 @@
+"""Sharded, resumable dataset storage: atomic ``.npz`` shards and a JSON manifest.
+
+Layout of a dataset directory::
+
+    DIR/manifest.json            config, seed, shards written so far (rewritten atomically)
+    DIR/objects/<object_id>.npz  per-object ground truth (object frame), shared by all scenes
+    DIR/<split>/shard_00000.npz  scenes 0 .. K-1 of the split, and so on
+
+A shard file is written to a temporary name in the same folder and renamed into place, so a
+reader (or an interrupted run) only ever sees complete shards; a run that is started again
+skips the shards that exist and writes the missing ones.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["write_npz_atomic", "read_npz", "is_complete_npz", "Manifest"]
+
+
+def write_npz_atomic(path: str | Path, arrays: dict[str, np.ndarray]) -> None:
+    """Write ``arrays`` as a compressed ``.npz`` at ``path`` atomically (temp file + rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez_compressed(f, **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def read_npz(path: str | Path) -> dict[str, np.ndarray]:
+    """Load every array of a ``.npz`` file into memory."""
+    with np.load(path, allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
+
+
+def is_complete_npz(path: str | Path) -> bool:
+    """Whether ``path`` is a readable zip archive (a complete shard)."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            return z.testzip() is None
+    except (OSError, zipfile.BadZipFile):
+        return False
+
+
+class Manifest:
+    """The dataset's ``manifest.json``: configuration and the shards written so far.
+
+    Args:
+        root: Dataset directory.
+    """
+
+    def __init__(self, root: str | Path):
+        self.root = Path(root)
+        self.path = self.root / "manifest.json"
+        self.data: dict = json.loads(self.path.read_text()) if self.path.is_file() else {}
+
+    def check_config(self, config: dict) -> None:
+        """Store ``config`` on first use; later runs must match it (resuming is only valid then)."""
+        from zerograsp_env.errors import ZeroGraspError
+
+        old = self.data.get("config")
+        if old is None:
+            self.data["config"] = config
+            self.save()
+        elif old != config:
+            diff = {k: (old.get(k), config.get(k)) for k in set(old) | set(config) if old.get(k) != config.get(k)}
+            raise ZeroGraspError(
+                f"{self.path} was written with a different configuration {diff} (old, new); "
+                "use another --out directory or the same settings to resume"
+            )
+
+    def add_shard(self, split: str, name: str, info: dict) -> None:
+        """Record a finished shard (idempotent)."""
+        self.data.setdefault("shards", {}).setdefault(split, {})[name] = info
+        self.save()
+
+    def shards(self, split: str) -> dict[str, dict]:
+        return dict(self.data.get("shards", {}).get(split, {}))
+
+    def save(self) -> None:
+        self.root.mkdir(parents=True, exist_ok=True)
+        buf = io.StringIO()
+        json.dump(self.data, buf, indent=1, sort_keys=True)
+        fd, tmp = tempfile.mkstemp(dir=self.root, prefix="manifest.", suffix=".tmp")
+        with os.fdopen(fd, "w") as f:
+            f.write(buf.getvalue())
+        os.replace(tmp, self.path)
