@@ -193,7 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=480)
     p.add_argument("--library-size", type=int, default=330)
-    p.add_argument("--max-validated", type=int, default=192, help="grasps per object sent to the physics test")
+    p.add_argument("--max-validated", type=int, default=384, help="grasps per object sent to the physics test")
     p.add_argument("--quiet", action="store_true")
     return p
 

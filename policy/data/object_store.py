@@ -36,7 +36,7 @@ class ObjectStoreConfig:
 
     labels: ObjectLabelConfig = field(default_factory=ObjectLabelConfig)
     validation: HandValidationConfig = field(default_factory=HandValidationConfig)
-    max_validated: int = 192
+    max_validated: int = 384
 
     def as_dict(self) -> dict:
         return asdict(self)

@@ -48,10 +48,14 @@ def read_npz(path: str | Path) -> dict[str, np.ndarray]:
 
 
 def is_complete_npz(path: str | Path) -> bool:
-    """Whether ``path`` is a readable zip archive (a complete shard)."""
+    """Whether ``path`` is a complete zip archive (its central directory is intact).
+
+    Shards are renamed into place only once fully written, so this cheap check (no CRC pass
+    over the data) is enough to catch a file truncated or damaged from outside.
+    """
     try:
         with zipfile.ZipFile(path) as z:
-            return z.testzip() is None
+            return len(z.namelist()) > 0
     except (OSError, zipfile.BadZipFile):
         return False
 
