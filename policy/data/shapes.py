@@ -305,8 +305,10 @@ def mug(rng: np.random.Generator) -> trimesh.Trimesh:
     # Handle: half a superellipse from the wall's mid-surface out along +x and back.
     tube_r = _u(rng, 0.004, 0.0065)
     reach = _u(rng, 0.018, 0.03)
-    half_span = _u(rng, 0.018, min(0.035, 0.38 * height))
-    z_mid = _u(rng, 0.48, 0.58) * height
+    margin = 0.008  # the handle (tube included) stays this far below the rim and above the base
+    half_span = min(_u(rng, 0.018, 0.035), 0.5 * height - margin - tube_r)
+    z_lo, z_hi = half_span + tube_r + margin, height - half_span - tube_r - margin
+    z_mid = float(np.clip(_u(rng, 0.48, 0.58) * height, z_lo, z_hi))
     power = _u(rng, 0.5, 1.0)  # < 1: squarer (D-shaped) handle
 
     def wall_mid(z: float) -> float:

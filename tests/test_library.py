@@ -1,0 +1,204 @@
+"""Procedural shapes and the object library: ids, splits, determinism, geometry, assets, export.
+
+Assets run CoACD on a cold cache (a temporary ``ZEROGRASP_CACHE``); to keep this file well under
+a minute they use ``coacd_threshold=0.1`` (the default 0.05 takes ~12 s for a bowl; the CLI run
+uses the default).
+"""
+
+import collections
+import json
+import os
+
+import numpy as np
+import pytest
+import trimesh
+
+from policy.data.library import SPLITS, LibraryConfig, ObjectLibrary, prepare_library
+from policy.data.shapes import EXTENT_RANGE_M, FAMILIES, MAX_FACES, generate_shape, shape_rgba
+from zerograsp_env.errors import ZeroGraspError
+from zerograsp_env.objects import ObjectLoadConfig, find_mesh_files, load_object_asset
+
+
+@pytest.fixture(scope="module", autouse=True)
+def cold_cache(tmp_path_factory):
+    old = os.environ.get("ZEROGRASP_CACHE")
+    os.environ["ZEROGRASP_CACHE"] = str(tmp_path_factory.mktemp("zerograsp_cache"))
+    yield
+    if old is None:
+        os.environ.pop("ZEROGRASP_CACHE", None)
+    else:
+        os.environ["ZEROGRASP_CACHE"] = old
+
+
+@pytest.fixture(scope="module")
+def library():
+    return ObjectLibrary()
+
+
+def _sample_ids(library, per_family=3):
+    by_family = collections.defaultdict(list)
+    for e in library.entries:
+        by_family[e.family].append(e.object_id)
+    return [oid for ids in by_family.values() for oid in ids[:: max(1, len(ids) // per_family)][:per_family]]
+
+
+# ------------------------------------------------------------------------------------- shapes
+
+
+def test_unknown_family_lists_valid_ones():
+    with pytest.raises(ZeroGraspError, match="unknown shape family 'spoon'.*'mug'"):
+        generate_shape("spoon", np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_family_shapes_are_simulatable(family):
+    for seed in range(4):
+        mesh = generate_shape(family, np.random.default_rng(seed))
+        assert mesh.is_watertight and mesh.volume > 0.0
+        assert EXTENT_RANGE_M[0] <= mesh.extents.max() <= EXTENT_RANGE_M[1]
+        assert len(mesh.faces) <= MAX_FACES
+        lo, hi = mesh.bounds
+        assert lo[2] == 0.0 and np.allclose(lo[:2], -hi[:2], atol=1e-5)  # base on z = 0, centred
+        rgba = shape_rgba(mesh)
+        assert rgba.shape == (4,) and np.all((0 <= rgba) & (rgba <= 1))
+
+
+def test_families_have_colour_variety():
+    colours = {tuple(shape_rgba(generate_shape("mug", np.random.default_rng(s)))) for s in range(10)}
+    assert len(colours) >= 5
+
+
+def test_thin_parts_are_thick_enough():
+    """Plates never thinner than 8 mm, bowls' walls at least 4 mm (ray through the wall)."""
+    for seed in range(6):
+        plate = generate_shape("plate", np.random.default_rng(seed))
+        assert plate.extents.min() >= 0.008 - 1e-6
+        bowl = generate_shape("bowl", np.random.default_rng(seed))
+        r_rim = 0.5 * bowl.extents[0]
+        z = 0.8 * bowl.extents[2]
+        hits, _, _ = bowl.ray.intersects_location([[-2 * r_rim, 1e-3, z]], [[1, 0, 0]])
+        x = np.sort(hits[:, 0])
+        assert len(x) == 4 and x[1] - x[0] >= 0.004 - 1e-4 and x[3] - x[2] >= 0.004 - 1e-4
+
+
+# ------------------------------------------------------------------------------------ library
+
+
+def test_ids_families_and_splits(library):
+    entries = library.entries
+    ids = [e.object_id for e in entries]
+    assert len(ids) == len(set(ids)) >= 300
+    counts = collections.Counter(e.family for e in entries)
+    assert len(counts) >= 10 and min(counts.values()) >= 20
+    assert library.entry("bottle_0007").family == "bottle"
+    assert library.entry("bottle_0007").index == 7
+    split_ids = {s: set(library.ids(s)) for s in SPLITS}
+    for s in SPLITS:
+        assert {library.entry(oid).family for oid in split_ids[s]} == set(FAMILIES), s
+    assert sum(len(v) for v in split_ids.values()) == len(ids)
+    assert not (split_ids["train"] & split_ids["val"] or split_ids["train"] & split_ids["test"]
+                or split_ids["val"] & split_ids["test"])
+    assert 0.75 <= len(split_ids["train"]) / len(ids) <= 0.85
+
+
+def test_bad_ids_and_configs_are_explained(library):
+    with pytest.raises(ZeroGraspError, match="unknown object id 'spoon_0001'"):
+        library.entry("spoon_0001")
+    with pytest.raises(ZeroGraspError, match="unknown split 'dev'.*'train', 'val', 'test'"):
+        library.ids("dev")
+    with pytest.raises(ZeroGraspError, match="split_fractions"):
+        LibraryConfig(split_fractions=(0.5, 0.1, 0.1))
+    with pytest.raises(ZeroGraspError, match="families"):
+        LibraryConfig(families=("box", "spoon"))
+
+
+def test_meshes_are_deterministic_per_id(library):
+    again = ObjectLibrary(LibraryConfig(num_objects=50))  # a smaller library: same ids, same meshes
+    other_seed = ObjectLibrary(LibraryConfig(seed=1))
+    for oid in ["box_0000", "mug_0002", "blob_0003", "tool_0001"]:
+        mesh, rgba = library.mesh(oid)
+        mesh2, rgba2 = again.mesh(oid)
+        assert np.array_equal(mesh.vertices, mesh2.vertices) and np.array_equal(rgba, rgba2)
+        mesh3, _ = other_seed.mesh(oid)
+        assert mesh3.vertices.shape != mesh.vertices.shape or not np.allclose(mesh3.vertices, mesh.vertices)
+    assert ObjectLibrary().ids("test") == library.ids("test")
+    assert ObjectLibrary(LibraryConfig(seed=1)).ids("test") != library.ids("test")
+
+
+def test_sampled_meshes_are_watertight_and_sized(library):
+    ids = _sample_ids(library)
+    assert len(ids) == 3 * len(FAMILIES)
+    for oid in ids:
+        mesh, _ = library.mesh(oid)
+        assert mesh.is_watertight, oid
+        assert mesh.volume > 0.0, oid
+        assert 0.03 <= mesh.extents.max() <= 0.25, oid
+    # 330 distinct shapes: no two share their volume (cheap proxy for "different mesh").
+    volumes = {round(library.mesh(oid)[0].volume, 12) for oid in library.ids()}
+    assert len(volumes) == len(library.ids())
+
+
+def test_mesh_returns_a_copy(library):
+    mesh, rgba = library.mesh("can_0001")
+    mesh.apply_translation([1, 0, 0])
+    rgba[:] = 0
+    mesh2, rgba2 = library.mesh("can_0001")
+    assert mesh2.bounds[0, 2] == 0.0 and abs(mesh2.bounds.mean(axis=0)[0]) < 1e-5 and rgba2.sum() > 1
+
+
+def test_asset_one_per_family(library):
+    config = ObjectLoadConfig(coacd_threshold=0.1)
+    lo, hi = library.config.density_range_kg_m3
+    for family in FAMILIES:
+        oid = f"{family}_0000"
+        asset = library.asset(oid, config)
+        assert asset.name == oid and asset.source == f"library:{oid}"
+        assert 1 <= len(asset.hulls_m) <= config.max_convex_hulls
+        mesh, rgba = library.mesh(oid)
+        density = asset.mass_kg / mesh.volume
+        assert lo <= density <= hi and np.isclose(density, library.density_kg_m3(oid))
+        assert np.allclose(asset.rgba, rgba)
+        assert np.allclose(asset.extents_m, mesh.extents)
+        if family in ("mug", "torus", "bowl"):
+            assert len(asset.hulls_m) >= 3, f"{oid}: a hole or cavity needs several hulls"
+
+
+def test_export_loads_as_object_folder(library, tmp_path):
+    paths = library.export(tmp_path, split="val")
+    assert len(paths) == len(library.ids("val"))
+    assert find_mesh_files(tmp_path / "val") == sorted(paths)
+    index = json.loads((tmp_path / "library.json").read_text())
+    assert index["splits"]["val"] == library.ids("val")
+    assert {o["object_id"] for o in index["objects"]} == set(library.ids())
+    assert index["config"]["seed"] == 0
+    by_family = {}
+    for p in paths:
+        by_family.setdefault(library.entry(p.stem).family, p)
+    for family in ("box", "superquadric", "tool"):  # cheap ones; the hull cache is shared anyway
+        path = by_family[family]
+        mesh, rgba = library.mesh(path.stem)
+        loaded = trimesh.load(str(path), force="mesh", process=False)
+        assert np.array_equal(loaded.vertices, mesh.vertices)  # 6 decimals are exact
+        asset = load_object_asset(path, ObjectLoadConfig(scale="keep"))
+        assert asset.name == path.stem
+        assert np.allclose(asset.rgba, rgba)  # colour from the MTL's Kd (8-bit levels)
+        assert np.allclose(asset.extents_m, mesh.extents)
+
+
+def test_prepare_library_small(tmp_path):
+    config = LibraryConfig(num_objects=6, families=("box", "can", "composite"))
+    stats = prepare_library(tmp_path, config, workers=1, progress=False)
+    assert stats["objects_per_family"] == {"box": 2, "can": 2, "composite": 2}
+    assert sum(stats["objects_per_split"].values()) == 6
+    assert not stats["failures"] and len(stats["hulls_per_object"]) == 6
+    assert stats["hulls_per_object"]["box_0000"] == 1
+    assert (tmp_path / "prepare_stats.json").is_file()
+    assert len(find_mesh_files(tmp_path)) == 6
+
+
+def test_mug_handle_stays_between_base_and_rim():
+    for seed in range(8):
+        mug = generate_shape("mug", np.random.default_rng(seed))
+        v = mug.vertices
+        handle = v[v[:, 0] > v[:, 0].max() - 0.01]  # the outermost centimetre along +x
+        assert handle[:, 2].max() < mug.bounds[1, 2] - 0.005 and handle[:, 2].min() > 0.005
