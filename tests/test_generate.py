@@ -150,3 +150,12 @@ def test_resuming_with_other_settings_is_refused(dataset):
     other = dataclasses.replace(TINY, seed=2)
     with pytest.raises(ZeroGraspError, match="different configuration"):
         generate(root, 4, "train", other, progress=False)
+
+
+def test_ray_backend_gives_the_same_data(dataset, tmp_path):
+    pytest.importorskip("ray")
+    root, _ = dataset
+    generate(tmp_path, 2, "train", TINY, workers=2, backend="ray", progress=False)
+    a, b = read_npz(root / "train" / "shard_00000.npz"), read_npz(tmp_path / "train" / "shard_00000.npz")
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k])

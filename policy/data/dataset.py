@@ -23,6 +23,7 @@ from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
+from torch.utils.data import Dataset
 
 from zerograsp_env.camera import depth_to_points_camera
 from zerograsp_env.errors import ZeroGraspError
@@ -89,8 +90,8 @@ class SceneIndex:
         return self._load_object(object_id)
 
 
-class GraspSceneDataset:
-    """Torch-style dataset over (scene, view) pairs of a split (see the module docstring).
+class GraspSceneDataset(Dataset):
+    """Torch dataset over (scene, view) pairs of a split (see the module docstring).
 
     Args:
         root: Dataset directory.
