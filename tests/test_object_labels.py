@@ -36,7 +36,7 @@ def cube_truth(cube):
 
 def test_surface_points_lie_on_the_cube_with_outward_unit_normals(cube_truth):
     p, n = cube_truth.points_m, cube_truth.normals
-    assert p.shape == (4096, 3) and p.dtype == np.float32 and n.shape == (4096, 3)
+    assert p.shape == (ObjectLabelConfig().surface_points, 3) and p.dtype == np.float32 and n.shape == p.shape
     np.testing.assert_allclose(np.abs(p).max(axis=1), HALF, atol=1e-6)
     np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-5)
     np.testing.assert_allclose((p * n).sum(axis=1), HALF, atol=1e-6)  # outward face normals

@@ -104,7 +104,7 @@ class ObjectLabelConfig:
         hand: Box model of the hand for the collision check.
     """
 
-    surface_points: int = 4096
+    surface_points: int = 16384
     sdf_samples: int = 4096
     sdf_band_m: float = 0.02
     sdf_near_fraction: float = 0.75

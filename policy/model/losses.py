@@ -1,0 +1,88 @@
+"""The ZeroGrasp training loss (paper Sec. 3.2 and appendix).
+
+    L = w_occ * sum_levels BCE(split logits, target occupancy)          (mean per level)
+      + w_nrm * L1(normal) + w_sdf * L1(sdf)                             (target surface voxels)
+      + w_s * L1(graspness)                                              (target surface voxels)
+      + w_q * L1(quality) + w_a * [(1 - cos approach) + (1 - |cos closing|)]
+      + w_w * L1(width / 0.10 m) + w_d * L1(depth / 0.04 m)              (voxels with graspness > 0)
+      + w_kl(step) * KL(E || P)                                          (mean over objects)
+
+The closing direction is compared up to its sign (a parallel gripper turned by 180 deg about the
+approach is the same grasp). The paper uses cross entropy on binned quality / angle / width /
+depth; this implementation regresses them (L1 and cosine), as the brief of this project asks.
+``w_kl(step)`` grows linearly from 0 to ``kl_weight`` over ``kl_anneal_steps``.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from .config import ModelConfig
+
+__all__ = ["kl_weight_at", "zerograsp_loss"]
+
+
+def kl_weight_at(config: ModelConfig, step: int | None) -> float:
+    """Annealed KL weight at optimisation ``step`` (None: fully annealed)."""
+    if step is None or config.kl_anneal_steps <= 0:
+        return config.kl_weight
+    return config.kl_weight * min(1.0, step / config.kl_anneal_steps)
+
+
+def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean of ``x`` (M,) over ``mask`` (M,) bool; 0 (with a gradient path) when empty."""
+    m = mask.to(x.dtype)
+    return (x * m).sum() / m.sum().clamp(min=1.0)
+
+
+def zerograsp_loss(pred: dict, batch, config: ModelConfig, step: int | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """Total loss and its terms.
+
+    Args:
+        pred: Output of :class:`policy.model.network.ZeroGraspNet` decoded along the target
+            octree (``grow=False``).
+        batch: The :class:`policy.model.octree_input.OctreeBatch` with targets.
+        config: Model configuration (weights).
+        step: Optimisation step for the KL annealing (None: full weight).
+
+    Returns:
+        ``(total, terms)``: ``terms`` holds every unweighted term (``occ_<level>``, ``occ``,
+        ``normal``, ``sdf``, ``graspness``, ``quality``, ``angle``, ``width``, ``depth``,
+        ``kl`` when the CVAE is used) and ``total``, all scalar tensors.
+    """
+    if batch.targets is None:
+        raise ValueError("the batch has no targets: build it with with_targets=True")
+    tg = batch.targets
+    terms: dict[str, torch.Tensor] = {}
+    occ = []
+    for d, logit in pred["logits"].items():
+        target = tg["occupancy"][d]
+        if logit.shape != target.shape:
+            raise ValueError(f"logits at level {d}: expected shape {tuple(target.shape)} (target octree), found {tuple(logit.shape)}; decode with grow=False")
+        terms[f"occ_{d}"] = F.binary_cross_entropy_with_logits(logit, target)
+        occ.append(terms[f"occ_{d}"])
+    terms["occ"] = torch.stack(occ).sum()
+
+    idx = batch.octree_gt.nempty_index(config.depth)  # target surface voxels, in target order
+    p = {k: pred[k][idx] for k in ("sdf", "normal", "graspness", "quality", "approach", "closing", "depth", "width")}
+    terms["normal"] = (p["normal"] - tg["normal"]).abs().sum(1).mean()
+    terms["sdf"] = (p["sdf"] - tg["sdf"]).abs().mean()
+    terms["graspness"] = (p["graspness"] - tg["graspness"]).abs().mean()
+    g = tg["graspness"] > 0
+    terms["quality"] = _masked_mean((p["quality"] - tg["quality"]).abs(), g)
+    cos_a = (p["approach"] * tg["approach"]).sum(1)
+    cos_c = (p["closing"] * tg["closing"]).sum(1).abs()
+    terms["angle"] = _masked_mean((1 - cos_a) + (1 - cos_c), g)
+    terms["width"] = _masked_mean((p["width"] - tg["width"]).abs(), g)
+    terms["depth"] = _masked_mean((p["depth"] - tg["depth"]).abs(), g)
+
+    w = config
+    total = (w.occ_weight * terms["occ"] + w.normal_weight * terms["normal"] + w.sdf_weight * terms["sdf"]
+             + w.graspness_weight * terms["graspness"] + w.quality_weight * terms["quality"]
+             + w.angle_weight * terms["angle"] + w.width_weight * terms["width"] + w.depth_weight * terms["depth"])
+    if "kl" in pred:
+        terms["kl"] = pred["kl"].mean()
+        total = total + kl_weight_at(config, step) * terms["kl"]
+    terms["total"] = total
+    return total, terms

@@ -1,0 +1,294 @@
+"""ZeroGraspNet: a generative octree U-Net with the ZeroGrasp parts (paper Sec. 3.2).
+
+::
+
+    input octree (level D, "NLF" 9 ch) --OctreeEncoder--> latent (level L, full grid, C ch)
+        [+ 3D occlusion fields -> OcclusionEncoder, concat, Linear -> C]      use_occlusion
+        [-> MultiObjectEncoder over every object of a scene (3-D RoPE)]        use_multi_object
+        [+ z ~ posterior (training) / prior (inference), concat, Linear -> C]  use_cvae
+    --OctreeDecoder--> at each level L..D: split logit per node ("occupancy"); levels > L
+        upsample (OctreeDeconv) + skip connection from the encoder where the node exists in the
+        input octree (added; zeros elsewhere), ResBlocks; at level D the attribute head.
+
+During training the decoder follows the TARGET octree (teacher forcing); at inference it grows
+its own octree from the predicted splits (p >= 0.5), as ``ocnn.models.OUNet``. All features are
+kept on every node of a level (ocnn ``nempty=False``).
+
+Attributes at the finest level (every node of the output octree), in the camera frame:
+``sdf`` (voxel units; surface point = voxel centre - normal * sdf * voxel), ``normal`` (unit),
+``graspness`` and ``quality`` in [0, 1], ``approach`` and ``closing`` (unit), ``depth`` and
+``width`` in [0, 1] (x ``depth_scale_m`` / ``width_scale_m``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import ocnn
+import torch
+import torch.nn.functional as F
+from ocnn.octree import Octree
+from torch import nn
+
+from zerograsp_env.errors import ZeroGraspError
+
+from .config import ModelConfig
+from .cvae import OctreeCVAE, kl_divergence, reparameterize
+from .multi_object import MultiObjectEncoder
+from .occlusion import OcclusionEncoder, occlusion_fields
+from .octree_input import (
+    INPUT_CHANNELS,
+    INPUT_FEATURE,
+    OctreeBatch,
+    build_batch,
+    node_centers_m,
+)
+
+__all__ = ["ATTRIBUTES", "Z_SOURCES", "OctreeDecoder", "OctreeEncoder", "ZeroGraspNet"]
+
+#: Per-node attributes of the finest level and their channels in the attribute head.
+ATTRIBUTES = (("sdf", 1), ("normal", 3), ("graspness", 1), ("quality", 1), ("approach", 3),
+              ("closing", 3), ("depth", 1), ("width", 1))
+#: Where z comes from: the posterior (needs targets), the prior mean or a prior sample.
+Z_SOURCES = ("posterior", "prior_mean", "prior_sample")
+
+
+def _resblocks(cin: int, cout: int, n: int) -> ocnn.modules.OctreeResBlocks:
+    return ocnn.modules.OctreeResBlocks(cin, cout, n, bottleneck=1, resblk=ocnn.modules.OctreeResBlock2)
+
+
+def _head(cin: int, hidden: int, cout: int) -> nn.Sequential:
+    return nn.Sequential(ocnn.modules.Conv1x1BnRelu(cin, hidden), ocnn.modules.Conv1x1(hidden, cout, use_bias=True))
+
+
+class OctreeEncoder(nn.Module):
+    """Input features at the finest level -> features of every level down to the latent one."""
+
+    def __init__(self, config: ModelConfig, in_channels: int):
+        super().__init__()
+        self.depth, self.latent_depth = config.depth, config.latent_depth
+        c, levels = config.channel, range(config.depth, config.latent_depth - 1, -1)
+        self.conv1 = ocnn.modules.OctreeConvBnRelu(in_channels, c(self.depth))
+        self.blocks = nn.ModuleList([_resblocks(c(d), c(d), config.resblocks) for d in levels])
+        self.down = nn.ModuleList([ocnn.modules.OctreeConvBnRelu(c(d), c(d - 1), kernel_size=[2], stride=2) for d in levels[:-1]])
+
+    def forward(self, data: torch.Tensor, octree: Octree, depth: int) -> dict[int, torch.Tensor]:
+        """data (nnum[depth], in) -> {level: (nnum[level], channel(level))} for levels depth..L."""
+        convs = {depth: self.conv1(data, octree, depth)}
+        for i, d in enumerate(range(depth, self.latent_depth - 1, -1)):
+            convs[d] = self.blocks[i](convs[d], octree, d)
+            if d > self.latent_depth:
+                convs[d - 1] = self.down[i](convs[d], octree, d)
+        return convs
+
+
+class OctreeDecoder(nn.Module):
+    """Latent features -> split logits at every level and the finest attributes."""
+
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        self.depth, self.latent_depth = config.depth, config.latent_depth
+        c, levels = config.channel, range(config.latent_depth, config.depth + 1)
+        self.up = nn.ModuleList([ocnn.modules.OctreeDeconvBnRelu(c(d - 1), c(d), kernel_size=[2], stride=2) for d in levels[1:]])
+        self.blocks = nn.ModuleList([_resblocks(c(d), c(d), config.resblocks) for d in levels])
+        self.split = nn.ModuleList([_head(c(d), config.head_hidden, 1) for d in levels])
+        self.attributes = _head(c(self.depth), config.head_hidden, sum(n for _, n in ATTRIBUTES))
+
+    def forward(self, data: torch.Tensor, skips: dict[int, torch.Tensor], octree_in: Octree, octree_out: Octree,
+                update_octree: bool = False) -> dict:
+        """Decode.
+
+        Args:
+            data: (nnum_out[L], C) latent features (the latent level is full in both octrees).
+            skips: Encoder features {level: (nnum_in[level], channel(level))}.
+            octree_in: The input octree (for the skip connections).
+            octree_out: The target octree (teacher forcing) or a full octree down to L that is
+                grown in place from the predicted splits (``update_octree``).
+
+        Returns:
+            ``logits`` {level: (nnum_out[level],)}, ``attributes`` (nnum_out[depth], 14) raw,
+            ``octree_out``.
+        """
+        logits = {}
+        x = data
+        for i, d in enumerate(range(self.latent_depth, self.depth + 1)):
+            if d > self.latent_depth:
+                x = self.up[i - 1](x, octree_out, d - 1)  # level d-1 -> d
+                # output-guided skip connection (as ocnn's OUNet): added, zeros where the input
+                # octree has no node (an addition rather than ocnn UNet's concatenation halves
+                # the cost of the finest-level convolutions, the bulk of the run time on a CPU)
+                x = x + ocnn.nn.octree_align(skips[d], octree_in, octree_out, d)
+            x = self.blocks[i](x, octree_out, d)
+            logits[d] = self.split[i](x)[:, 0]
+            if update_octree:
+                octree_out.octree_split((logits[d] >= 0).int(), d)  # p >= 0.5
+                if d < self.depth:
+                    octree_out.octree_grow(d + 1)
+        return {"logits": logits, "attributes": self.attributes(x), "octree_out": octree_out}
+
+
+class ZeroGraspNet(nn.Module):
+    """ZeroGrasp: shape reconstruction and grasp attributes from per-object octrees.
+
+    Args:
+        config: :class:`ModelConfig`; ``use_cvae`` / ``use_multi_object`` / ``use_occlusion``
+            all False is the octree U-Net baseline.
+    """
+
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        self.config = config
+        c = config.channel(config.latent_depth)
+        self.encoder = OctreeEncoder(config, INPUT_CHANNELS)
+        if config.use_occlusion:
+            self.occlusion = OcclusionEncoder(config.occlusion_channels, config.occlusion_dim)
+            self.occlusion_fuse = nn.Linear(c + config.occlusion_dim, c)
+        if config.use_multi_object:
+            self.multi_object = MultiObjectEncoder(c, config.num_transformer_blocks, config.heads, config.mlp_ratio,
+                                                   config.rope_min_wavelength_m, config.rope_max_wavelength_m)
+        if config.use_cvae:
+            self.cvae = OctreeCVAE(c, config)
+            self.z_fuse = nn.Linear(c + config.z_dim, c)
+        self.decoder = OctreeDecoder(config)
+
+    def num_parameters(self) -> int:
+        return sum(p.numel() for p in self.parameters())
+
+    @torch.no_grad()
+    def occlusion_fields(self, batch: OctreeBatch, centers_m: torch.Tensor, obj: torch.Tensor) -> torch.Tensor:
+        """(N_L, 2, B, B, B) fields of the latent nodes (centres (N_L, 3) [m], object (N_L,))."""
+        cfg = self.config
+        b = cfg.occlusion_blocks
+        out = centers_m.new_zeros(centers_m.shape[0], 2, b, b, b)
+        scene = batch.scene_index[obj]
+        for s, im in enumerate(batch.images):
+            sel = torch.nonzero(scene == s)[:, 0]
+            out[sel] = occlusion_fields(centers_m[sel], cfg.voxel_size_m(cfg.latent_depth), batch.labels[obj[sel]], im.depth_m,
+                                        im.segmentation, im.intrinsics, b, cfg.occlusion_margin_m)
+        return out
+
+    def forward(self, batch: OctreeBatch, z_source: str | None = None, generator: torch.Generator | None = None,
+                grow: bool | None = None) -> dict:
+        """Run the network.
+
+        Args:
+            batch: From :func:`policy.model.octree_input.build_batch`.
+            z_source: One of :data:`Z_SOURCES`; default "posterior" when decoding along the
+                target octree, else "prior_mean". Ignored without the CVAE.
+            generator: Random generator of the z samples.
+            grow: Grow the output octree from the predicted splits (default: when the batch has
+                no target octree); else decode along ``batch.octree_gt``.
+
+        Returns:
+            ``logits`` {level: (nnum_out[level],)} split logits, ``octree_out``, the finest
+            attributes (every node of ``octree_out`` at the finest level, see the module
+            docstring), and with the CVAE ``z`` (O, z_dim), ``prior_mu`` / ``prior_logvar`` and,
+            from the posterior, ``kl`` (O,); with occlusion ``occlusion_fields``.
+        """
+        cfg = self.config
+        lat, fin = cfg.latent_depth, cfg.depth
+        grow = batch.octree_gt is None if grow is None else grow
+        if not grow and batch.octree_gt is None:
+            raise ZeroGraspError("decoding along the target octree (grow=False) needs a batch built with targets")
+        octree_in = batch.octree_in
+        convs = self.encoder(octree_in.get_input_feature(INPUT_FEATURE, nempty=False), octree_in, fin)
+        x = convs[lat]  # (N_L, C), N_L = O * 8**L
+        pos, obj = node_centers_m(octree_in, lat, batch.centers_m, batch.half_size_m)
+        out = {}
+        if cfg.use_occlusion:
+            fields = self.occlusion_fields(batch, pos, obj)
+            x = self.occlusion_fuse(torch.cat([x, self.occlusion(fields)], 1))
+            out["occlusion_fields"] = fields
+        if cfg.use_multi_object:
+            x = self.multi_object(x, pos, batch.scene_index[obj])
+        if cfg.use_cvae:
+            z_source = z_source or ("prior_mean" if grow else "posterior")
+            if z_source not in Z_SOURCES:
+                raise ZeroGraspError(f"unknown z_source {z_source!r}. Available: {list(Z_SOURCES)}")
+            mu_p, logvar_p = self.cvae.prior_dist(x, octree_in, lat)
+            if z_source == "posterior":
+                if batch.octree_gt is None:
+                    raise ZeroGraspError("z_source='posterior' needs a batch built with targets")
+                mu_q, logvar_q = self.cvae.posterior_dist(x, octree_in, lat, batch.octree_gt)
+                z = reparameterize(mu_q, logvar_q, generator)
+                out["kl"] = kl_divergence(mu_q, logvar_q, mu_p, logvar_p)
+            else:
+                z = mu_p if z_source == "prior_mean" else reparameterize(mu_p, logvar_p, generator)
+            x = self.z_fuse(torch.cat([x, z[obj]], 1))
+            out.update(z=z, prior_mu=mu_p, prior_logvar=logvar_p)
+        if grow:
+            octree_out = Octree.init_octree(fin, lat, batch.num_objects, x.device)
+        else:
+            octree_out = batch.octree_gt
+        dec = self.decoder(x, convs, octree_in, octree_out, update_octree=grow)
+        out.update(logits=dec["logits"], octree_out=dec["octree_out"])
+        attrs = dict(zip([n for n, _ in ATTRIBUTES], dec["attributes"].split([k for _, k in ATTRIBUTES], 1)))
+        out.update(
+            sdf=attrs["sdf"][:, 0], normal=F.normalize(attrs["normal"], dim=1),
+            graspness=attrs["graspness"][:, 0].sigmoid(), quality=attrs["quality"][:, 0].sigmoid(),
+            approach=F.normalize(attrs["approach"], dim=1), closing=F.normalize(attrs["closing"], dim=1),
+            depth=attrs["depth"][:, 0].sigmoid(), width=attrs["width"][:, 0].sigmoid(),
+        )
+        return out
+
+    @torch.no_grad()
+    def predict(self, scenes: Sequence[dict] | OctreeBatch, sample: bool = False, generator: torch.Generator | None = None) -> list[list[dict]]:
+        """Reconstruct every object and predict one grasp per reconstructed surface point.
+
+        Runs in eval mode (restores the previous mode). z is the prior mean, or a prior sample
+        with ``sample``.
+
+        Args:
+            scenes: Scene dicts (see :func:`build_batch`; targets are not needed) or a batch.
+            sample: Sample z from the prior instead of taking its mean.
+            generator: Random generator of the samples.
+
+        Returns:
+            Per scene, per object (in the order of ``scene["objects"]``) a dict of numpy arrays in
+            the CAMERA frame, M = predicted occupied finest voxels: ``points_m`` (M, 3) float32
+            surface points (voxel centre - normal * sdf), ``normals`` (M, 3),
+            ``voxel_centers_m`` (M, 3), ``occupancy`` (M,) probability, ``graspness``,
+            ``quality``, ``score`` (= graspness * quality) (M,), ``approach`` (M, 3) unit,
+            ``closing`` (M, 3) unit and orthogonal to the approach, ``depth_m`` (M,) in
+            [0, 0.04], ``width_m`` (M,) in [0, 0.10]; plus ``object_id`` and ``label``.
+        """
+        cfg = self.config
+        batch = scenes if isinstance(scenes, OctreeBatch) else build_batch(scenes, cfg, with_targets=False)
+        training = self.training
+        self.eval()
+        try:
+            out = self(batch, z_source="prior_sample" if sample else "prior_mean", generator=generator, grow=True)
+        finally:
+            self.train(training)
+        octree, fin = out["octree_out"], cfg.depth
+        idx = octree.nempty_index(fin)
+        prob = out["logits"][fin][idx].sigmoid()
+        centers, obj = node_centers_m(octree, fin, batch.centers_m, batch.half_size_m, nempty=True)
+        keep = prob >= 0.5  # octree_split keeps one node even when none is predicted
+        pick = {k: out[k][idx][keep] for k in ("sdf", "normal", "graspness", "quality", "approach", "closing", "depth", "width")}
+        centers, obj, prob = centers[keep], obj[keep], prob[keep]
+        approach = pick["approach"]
+        closing = F.normalize(pick["closing"] - (pick["closing"] * approach).sum(1, keepdim=True) * approach, dim=1)
+        fields = {
+            "points_m": centers - pick["normal"] * (pick["sdf"] * cfg.voxel_size_m())[:, None],
+            "normals": pick["normal"], "voxel_centers_m": centers, "occupancy": prob,
+            "graspness": pick["graspness"], "quality": pick["quality"], "score": pick["graspness"] * pick["quality"],
+            "approach": approach, "closing": closing,
+            "depth_m": pick["depth"] * cfg.depth_scale_m, "width_m": pick["width"] * cfg.width_scale_m,
+        }
+        fields = {k: v.float().cpu().numpy() for k, v in fields.items()}
+        obj = obj.cpu().numpy()
+        results: list[list[dict]] = [[] for _ in range(batch.num_scenes)]
+        for o in range(batch.num_objects):
+            sel = obj == o
+            r = {k: np.ascontiguousarray(v[sel]) for k, v in fields.items()}
+            r.update(object_id=batch.object_ids[o], label=int(batch.labels[o]))
+            results[int(batch.scene_index[o])].append(r)
+        return results
+
+    @torch.no_grad()
+    def predict_samples(self, scenes: Sequence[dict] | OctreeBatch, num_samples: int, generator: torch.Generator | None = None) -> list[list[list[dict]]]:
+        """``num_samples`` outputs of :meth:`predict` with z sampled from the prior."""
+        batch = scenes if isinstance(scenes, OctreeBatch) else build_batch(scenes, self.config, with_targets=False)
+        return [self.predict(batch, sample=True, generator=generator) for _ in range(num_samples)]

@@ -1,0 +1,339 @@
+"""Per-object octrees in and out of the network: the bottom layer of :mod:`policy.model`.
+
+Every object lives in its own cube of edge ``config.cube_size_m`` centred on the centre of the
+bounding box of its observed (partial) points; the cube is axis-aligned with the CAMERA frame
+(OpenCV axes), so a point maps to normalised coordinates by
+
+    p_norm = (p_cam_m - center_m) / half_size_m          (strictly inside [-1, 1])
+
+and an ocnn node key ``(x, y, z)`` at level ``d`` has the camera-frame centre
+``center_m + half_size_m * ((xyz + 0.5) * 2**(1 - d) - 1)``.
+
+* Input octree (from the object's masked depth points): per finest voxel the ocnn input feature
+  ``"NLF"`` = [normal estimated from the depth points (PCA of the k nearest neighbours,
+  oriented towards the camera) (3), local coordinates of the mean point within the voxel in
+  [-0.5, 0.5] (3), rgb in [0, 1] (3)] -> 9 channels.
+* Target octree (from the complete surface ``surface_points`` / ``surface_normals``): occupancy
+  of every node at every level from ``latent_depth`` to ``depth``, and per non-empty finest voxel
+  the SDF (voxel units), the normal and the grasp attributes (mean of the ``point_labels`` of the
+  surface points in the voxel; graspness = fraction of valid points).
+
+Objects of several scenes are merged into one ocnn batch (``ocnn.octree.merge_octrees``), in scene
+order; :class:`OctreeBatch` keeps the per-object normalisation to map predictions back.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import ocnn
+import torch
+import torch.nn.functional as F
+from ocnn.octree import Octree, Points
+
+from zerograsp_env.errors import ZeroGraspError
+
+from .config import ModelConfig
+
+__all__ = [
+    "INPUT_CHANNELS",
+    "INPUT_FEATURE",
+    "TARGET_CHANNELS",
+    "TARGET_FEATURE",
+    "OctreeBatch",
+    "SceneImage",
+    "build_batch",
+    "build_input_octree",
+    "build_target_octree",
+    "estimate_normals",
+    "node_centers_m",
+    "object_center_m",
+]
+
+#: ocnn input feature of the input octree: normal (3), local coordinates (3), rgb (3).
+INPUT_FEATURE, INPUT_CHANNELS = "NLF", 9
+#: ocnn input feature of the target octree (posterior encoder): normal (3), local coords (3).
+TARGET_FEATURE, TARGET_CHANNELS = "NL", 6
+#: Normalised points must lie in (-_LIMIT, _LIMIT) (ocnn: strictly inside [-1, 1]).
+_LIMIT = 0.999
+
+
+@dataclass
+class SceneImage:
+    """The image-level inputs of one scene (for the 3D occlusion fields).
+
+    Attributes:
+        depth_m: (H, W) float32 z-depth [m], 0 where unknown.
+        segmentation: (H, W) int64 instance labels (0 = background / table).
+        intrinsics: (3, 3) float64 camera matrix K.
+    """
+
+    depth_m: torch.Tensor
+    segmentation: torch.Tensor
+    intrinsics: torch.Tensor
+
+
+@dataclass
+class OctreeBatch:
+    """The objects of one or several scenes as merged ocnn octrees.
+
+    Objects are ordered by scene; object ``i`` is batch index ``i`` of both octrees.
+
+    Attributes:
+        octree_in: Input octree (levels 0..depth, full up to latent_depth, neighbours built).
+        octree_gt: Target octree, or None (inference).
+        targets: None, or ``occupancy`` {level: (nnum_gt[level],) float32 in {0, 1}} and, per
+            non-empty finest node of ``octree_gt`` (M nodes, in node order): ``sdf`` (M,) voxel
+            units, ``normal`` (M, 3), ``graspness`` (M,) in [0, 1], ``quality`` (M,),
+            ``approach`` (M, 3), ``closing`` (M, 3) unit vectors (zero where graspness = 0),
+            ``depth`` (M,) = depth_m / depth_scale_m, ``width`` (M,) = width_m / width_scale_m.
+        centers_m: (O, 3) float32 cube centres in the camera frame [m].
+        labels: (O,) int64 segmentation label of each object.
+        scene_index: (O,) int64 index of each object's scene in ``images``.
+        images: One :class:`SceneImage` per scene.
+        object_ids: (O,) object ids (or "" where unknown).
+        half_size_m: Half the cube edge [m].
+    """
+
+    octree_in: Octree
+    octree_gt: Octree | None
+    targets: dict | None
+    centers_m: torch.Tensor
+    labels: torch.Tensor
+    scene_index: torch.Tensor
+    images: list[SceneImage]
+    object_ids: list[str]
+    half_size_m: float
+
+    @property
+    def num_objects(self) -> int:
+        return int(self.centers_m.shape[0])
+
+    @property
+    def num_scenes(self) -> int:
+        return len(self.images)
+
+    def to(self, device) -> OctreeBatch:
+        """The batch on ``device`` (octrees, targets and images)."""
+        def mv(x):
+            if isinstance(x, dict):
+                return {k: mv(v) for k, v in x.items()}
+            return x.to(device)
+        return OctreeBatch(
+            self.octree_in.to(device), None if self.octree_gt is None else self.octree_gt.to(device),
+            None if self.targets is None else mv(self.targets), self.centers_m.to(device),
+            self.labels.to(device), self.scene_index.to(device),
+            [SceneImage(im.depth_m.to(device), im.segmentation.to(device), im.intrinsics.to(device)) for im in self.images],
+            list(self.object_ids), self.half_size_m,
+        )
+
+
+def object_center_m(partial_points_m: np.ndarray) -> np.ndarray:
+    """(3,) centre of the bounding box of an object's observed points (camera frame) [m]."""
+    p = np.asarray(partial_points_m, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or len(p) == 0:
+        raise ValueError(f"partial_points: expected shape (P>0, 3), found {p.shape}")
+    return 0.5 * (p.min(0) + p.max(0))
+
+
+def estimate_normals(points_m: torch.Tensor, k: int, chunk: int = 2048) -> torch.Tensor:
+    """Unit normals of an observed point cloud, oriented towards the camera.
+
+    PCA of the ``k`` nearest neighbours (smallest eigenvector of their covariance); the sign
+    makes ``n . (0 - p) >= 0`` (the camera sits at the origin of the camera frame).
+
+    Args:
+        points_m: (P, 3) points in the camera frame [m].
+        k: Neighbours per point (clipped to P).
+        chunk: Rows of the distance matrix computed at once.
+
+    Returns:
+        (P, 3) float32 normals.
+    """
+    p = points_m.to(torch.float64)
+    n_pts = p.shape[0]
+    if n_pts < 3:
+        return F.normalize(-p, dim=1).float()
+    k = min(k, n_pts)
+    nn_idx = torch.cat([torch.cdist(p[i:i + chunk], p).topk(k, largest=False).indices for i in range(0, n_pts, chunk)])
+    nb = p[nn_idx]  # (P, k, 3)
+    nb = nb - nb.mean(1, keepdim=True)
+    _, vecs = torch.linalg.eigh(nb.transpose(1, 2) @ nb)  # ascending eigenvalues
+    n = vecs[..., 0]  # (P, 3)
+    away = (n * p).sum(1) > 0
+    n[away] = -n[away]
+    return n.float()
+
+
+def _normalise(points_m: np.ndarray, center_m: np.ndarray, half_size_m: float) -> tuple[torch.Tensor, np.ndarray]:
+    """Normalised points (K, 3) float32 strictly inside [-1, 1] and the kept mask (N,)."""
+    p = (np.asarray(points_m, dtype=np.float64) - center_m) / half_size_m
+    keep = np.all(np.abs(p) < _LIMIT, axis=1)
+    return torch.from_numpy(p[keep].astype(np.float32)), keep
+
+
+def build_input_octree(partial_points_m: np.ndarray, partial_colors: np.ndarray | None, center_m: np.ndarray, config: ModelConfig) -> Octree:
+    """Single-object input octree (batch size 1, not yet merged, no neighbours).
+
+    Args:
+        partial_points_m: (P, 3) observed points in the camera frame [m].
+        partial_colors: (P, 3) rgb in [0, 1], or None (zeros).
+        center_m: (3,) cube centre [m].
+        config: Model configuration (cube size, levels, normal_knn).
+    """
+    pts = np.asarray(partial_points_m, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"partial_points: expected shape (P, 3), found {pts.shape}")
+    cols = np.zeros_like(pts) if partial_colors is None else np.asarray(partial_colors, dtype=np.float64)
+    if cols.shape != pts.shape:
+        raise ValueError(f"partial_colors: expected shape {pts.shape}, found {cols.shape}")
+    p_norm, keep = _normalise(pts, center_m, config.half_size_m)
+    if len(p_norm) == 0:
+        raise ZeroGraspError(f"no observed point lies inside the {config.cube_size_m} m cube")
+    normals = estimate_normals(torch.from_numpy(pts[keep]), config.normal_knn)
+    points = Points(p_norm, normals=normals, features=torch.from_numpy(cols[keep].astype(np.float32)))
+    octree = Octree(config.depth, config.latent_depth, batch_size=1)
+    octree.build_octree(points)
+    return octree
+
+
+def build_target_octree(surface_points_m: np.ndarray, surface_normals: np.ndarray, point_labels: np.ndarray | None,
+                        center_m: np.ndarray, config: ModelConfig) -> tuple[Octree, dict]:
+    """Single-object target octree and the per non-empty finest voxel targets.
+
+    Args:
+        surface_points_m: (N, 3) complete surface points in the camera frame [m].
+        surface_normals: (N, 3) outward unit normals (camera frame).
+        point_labels: (N, 11) per point grasp labels (``policy.data.scenes.POINT_LABEL_FIELDS``),
+            or None (no grasp targets: graspness 0).
+        center_m: (3,) cube centre [m].
+        config: Model configuration.
+
+    Returns:
+        The octree and the finest targets (see :class:`OctreeBatch`; no ``occupancy``).
+    """
+    sp = np.asarray(surface_points_m, dtype=np.float64)
+    sn = np.asarray(surface_normals, dtype=np.float32)
+    if sp.ndim != 2 or sp.shape[1] != 3 or sn.shape != sp.shape:
+        raise ValueError(f"surface_points / surface_normals: expected shape (N, 3) twice, found {sp.shape} and {sn.shape}")
+    labels = np.zeros((len(sp), 11), np.float32) if point_labels is None else np.asarray(point_labels, dtype=np.float32)
+    if labels.shape != (len(sp), 11):
+        raise ValueError(f"point_labels: expected shape ({len(sp)}, 11), found {labels.shape}")
+    p_norm, keep = _normalise(sp, center_m, config.half_size_m)
+    if len(p_norm) == 0:
+        raise ZeroGraspError(f"no surface point lies inside the {config.cube_size_m} m cube around the observed points")
+    octree = Octree(config.depth, config.latent_depth, batch_size=1)
+    idx = octree.build_octree(Points(p_norm, normals=torch.from_numpy(sn[keep])))  # (K,) point -> voxel
+    return octree, _finest_targets(octree, idx, torch.from_numpy(labels[keep]), config)
+
+
+def _finest_targets(octree: Octree, idx: torch.Tensor, labels: torch.Tensor, config: ModelConfig) -> dict:
+    """Per non-empty finest voxel targets from the surface points in it (see OctreeBatch)."""
+    d = config.depth
+    m = int(octree.nnum_nempty[d])
+    x, y, z, _ = octree.xyzb(d, nempty=True)
+    center = torch.stack([x, y, z], 1).float() + 0.5  # (M, 3) octree units [0, 2^d]
+    normal = octree.normals[d]  # (M, 3) normalised sum
+    sdf = ((center - octree.points[d]) * normal).sum(1)  # (M,) surface point = centre - n * sdf
+
+    def vsum(v):  # (K, C) -> (M, C) sum per voxel
+        return torch.zeros(m, v.shape[1]).index_add_(0, idx, v)
+
+    ones = torch.ones(len(idx), 1)
+    valid = (labels[:, :1] > 0.5).float()  # (K, 1)
+    count, n_valid = vsum(ones)[:, 0], vsum(valid)[:, 0]
+    denom = n_valid.clamp(min=1.0)
+    approach = F.normalize(vsum(labels[:, 2:5] * valid), dim=1)
+    # the closing direction is sign-ambiguous (a 180 deg turn about the approach is the same
+    # grasp): align every valid point's closing with one reference point of its voxel first
+    ref = torch.full((m,), -1, dtype=torch.long).scatter_reduce(
+        0, idx, torch.where(valid[:, 0] > 0, torch.arange(len(idx)), -1), "amax")
+    closing_pts = labels[:, 5:8]
+    sign = torch.sign((closing_pts * closing_pts[ref.clamp(min=0)[idx]]).sum(1, keepdim=True))
+    closing = vsum(closing_pts * torch.where(sign == 0, 1.0, sign) * valid)
+    closing = F.normalize(closing - (closing * approach).sum(1, keepdim=True) * approach, dim=1)
+    return {
+        "sdf": sdf.float(),
+        "normal": normal.float(),
+        "graspness": n_valid / count,
+        "quality": vsum(labels[:, 1:2] * valid)[:, 0] / denom,
+        "approach": approach,
+        "closing": closing,
+        "depth": (vsum(labels[:, 8:9] * valid)[:, 0] / denom / config.depth_scale_m).clamp(0, 1),
+        "width": (vsum(labels[:, 9:10] * valid)[:, 0] / denom / config.width_scale_m).clamp(0, 1),
+    }
+
+
+def _merge(octrees: list[Octree]) -> Octree:
+    octree = ocnn.octree.merge_octrees(octrees)
+    octree.construct_all_neigh()
+    return octree
+
+
+def build_batch(scenes: Sequence[dict], config: ModelConfig, with_targets: bool = True) -> OctreeBatch:
+    """Merge the objects of ``scenes`` into one :class:`OctreeBatch`.
+
+    Args:
+        scenes: Items of :class:`policy.data.dataset.GraspSceneDataset` (or dicts with at least
+            ``depth`` (H, W) [m], ``segmentation`` (H, W), ``intrinsics`` (3, 3) and ``objects``,
+            each with ``partial_points`` (P, 3) [m], ``label`` and optionally ``partial_colors``,
+            ``object_id``; with targets also ``surface_points``, ``surface_normals`` and
+            ``point_labels``).
+        config: Model configuration.
+        with_targets: Also build the target octree and targets.
+
+    Raises:
+        ZeroGraspError: No object in any scene, or an object without points inside its cube.
+    """
+    octs_in, octs_gt, finest, centers, labels, scene_index, images, ids = [], [], [], [], [], [], [], []
+    for s, scene in enumerate(scenes):
+        depth = np.asarray(scene["depth"], dtype=np.float32)
+        seg = np.asarray(scene["segmentation"])
+        if seg.shape != depth.shape:
+            raise ValueError(f"segmentation: expected shape {depth.shape}, found {seg.shape}")
+        images.append(SceneImage(torch.from_numpy(depth), torch.from_numpy(seg.astype(np.int64)),
+                                 torch.as_tensor(np.asarray(scene["intrinsics"], dtype=np.float64))))
+        for obj in scene["objects"]:
+            c = object_center_m(obj["partial_points"])
+            octs_in.append(build_input_octree(obj["partial_points"], obj.get("partial_colors"), c, config))
+            if with_targets:
+                o, t = build_target_octree(obj["surface_points"], obj["surface_normals"], obj.get("point_labels"), c, config)
+                octs_gt.append(o)
+                finest.append(t)
+            centers.append(c)
+            labels.append(int(obj["label"]))
+            scene_index.append(s)
+            ids.append(str(obj.get("object_id", "")))
+    if not octs_in:
+        raise ZeroGraspError(f"no object in the {len(scenes)} scene(s): nothing to build")
+    octree_gt, targets = None, None
+    if with_targets:
+        octree_gt = _merge(octs_gt)
+        targets = {k: torch.cat([t[k] for t in finest]) for k in finest[0]}
+        targets["occupancy"] = {d: octree_gt.nempty_mask(d).float() for d in range(config.latent_depth, config.depth + 1)}
+    return OctreeBatch(
+        octree_in=_merge(octs_in), octree_gt=octree_gt, targets=targets,
+        centers_m=torch.tensor(np.array(centers), dtype=torch.float32),
+        labels=torch.tensor(labels, dtype=torch.long), scene_index=torch.tensor(scene_index, dtype=torch.long),
+        images=images, object_ids=ids, half_size_m=config.half_size_m,
+    )
+
+
+def node_centers_m(octree: Octree, depth: int, centers_m: torch.Tensor, half_size_m: float, nempty: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    """Camera-frame centres of the nodes of one level.
+
+    Args:
+        octree: A merged octree (batch index = object index).
+        depth: Octree level.
+        centers_m: (O, 3) cube centres [m].
+        half_size_m: Half the cube edge [m].
+        nempty: Only the non-empty nodes.
+
+    Returns:
+        (N, 3) float32 centres [m] and (N,) int64 object index of each node.
+    """
+    x, y, z, b = octree.xyzb(depth, nempty)
+    xyz = torch.stack([x, y, z], 1).to(centers_m.dtype) + 0.5
+    return centers_m[b] + half_size_m * (xyz * 2.0 ** (1 - depth) - 1.0), b.long()

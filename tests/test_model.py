@@ -1,0 +1,295 @@
+"""ZeroGraspNet on the "tiny" config: shapes, gradients, switchable parts, training, inference.
+
+The scenes are synthetic (spheres in front of a pinhole camera, rendered analytically), in the
+format of ``policy.data.dataset.GraspSceneDataset`` items.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial import cKDTree
+
+from policy.model import (
+    CONFIGS,
+    MultiObjectEncoder,
+    ZeroGraspNet,
+    build_batch,
+    get_config,
+    kl_divergence,
+    node_centers_m,
+    zerograsp_loss,
+)
+from policy.model.octree_input import estimate_normals
+from zerograsp_env.errors import ZeroGraspError
+
+H, W, F = 72, 96, 90.0
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    """Small tensors: one thread is fastest and leaves the other core alone."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def make_scene(rng: np.random.Generator, n_objects: int) -> dict:
+    """Spheres (radius 3-5 cm) at about 0.6 m in front of the camera, side by side."""
+    K = np.array([[F, 0.0, (W - 1) / 2], [0.0, F, (H - 1) / 2], [0.0, 0.0, 1.0]])
+    xs = np.linspace(-0.1, 0.1, n_objects) if n_objects > 1 else np.zeros(1)
+    centers = np.stack([xs + rng.uniform(-0.01, 0.01, n_objects), rng.uniform(-0.04, 0.04, n_objects),
+                        rng.uniform(0.55, 0.65, n_objects)], 1)
+    radii = rng.uniform(0.03, 0.05, n_objects)
+    v, u = np.mgrid[0:H, 0:W]
+    rays = np.stack([(u - K[0, 2]) / F, (v - K[1, 2]) / F, np.ones_like(u, dtype=float)], -1)  # z = 1
+    depth = np.zeros((H, W))
+    seg = np.zeros((H, W), np.uint8)
+    for k, (c, r) in enumerate(zip(centers, radii)):  # |t d - c| = r, t = z
+        a = (rays ** 2).sum(-1)
+        b = (rays * c).sum(-1)
+        disc = b ** 2 - a * ((c ** 2).sum() - r ** 2)
+        t = (b - np.sqrt(np.clip(disc, 0, None))) / a
+        hit = (disc > 0) & ((depth == 0) | (t < depth))
+        depth[hit], seg[hit] = t[hit], k + 1
+    objects = []
+    for k, (c, r) in enumerate(zip(centers, radii)):
+        mask = seg == k + 1
+        z = depth[mask]
+        pts = np.stack([(u[mask] - K[0, 2]) * z / F, (v[mask] - K[1, 2]) * z / F, z], 1)
+        n = rng.normal(size=(600, 3))
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        labels = np.zeros((600, 11), np.float32)
+        valid = (n[:, 2] < 0.2) & (rng.random(600) < 0.7)
+        side = np.cross(n, rng.normal(size=(600, 3)))
+        side /= np.linalg.norm(side, axis=1, keepdims=True)
+        labels[valid, 0] = 1.0
+        labels[valid, 1] = rng.uniform(0.3, 1.0, valid.sum())
+        labels[valid, 2:5] = -n[valid]
+        labels[valid, 5:8] = side[valid]
+        labels[valid, 8] = 0.02
+        labels[valid, 9] = min(2 * r + 0.01, 0.08)
+        labels[:, 10] = np.where(valid, 0.4, np.inf)
+        objects.append({
+            "object_id": f"sphere{k}", "label": k + 1,
+            "partial_points": pts.astype(np.float32), "partial_colors": rng.random((len(pts), 3)).astype(np.float32),
+            "surface_points": (c + r * n).astype(np.float32), "surface_normals": n.astype(np.float32),
+            "point_labels": labels, "T_cam_object": np.eye(4),
+        })
+    return {"depth": depth.astype(np.float32), "segmentation": seg, "intrinsics": K, "cam_to_world": np.eye(4), "objects": objects}
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    rng = np.random.default_rng(0)
+    return [make_scene(rng, 3), make_scene(rng, 2)]
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return get_config("tiny")
+
+
+@pytest.fixture(scope="module")
+def batch(scenes, cfg):
+    return build_batch(scenes, cfg)
+
+
+@pytest.fixture(scope="module")
+def trained(scenes, cfg, batch):
+    """A tiny network overfitted for a few Adam steps on the two scenes (and its losses)."""
+    torch.manual_seed(0)
+    net = ZeroGraspNet(cfg)
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    losses = []
+    for step in range(40):
+        loss, _ = zerograsp_loss(net(batch), batch, cfg, step=step)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    return net.eval(), losses
+
+
+def test_presets_and_errors():
+    assert set(CONFIGS) == {"zerograsp", "octree-unet", "tiny"}
+    full = get_config("zerograsp")
+    assert full.voxel_size_m() == pytest.approx(0.005) and full.voxel_size_m(full.latent_depth) == pytest.approx(0.04)
+    assert (full.graspness_weight, full.quality_weight, full.width_weight, full.depth_weight, full.kl_weight) == (5, 5, 2.5, 2.5, 0.5)
+    with pytest.raises(ZeroGraspError, match="octree-unet"):
+        get_config("zero-grasp")
+    with pytest.raises(ZeroGraspError, match="Available fields"):
+        get_config("tiny", chanels=(8, 8, 8, 8))
+    with pytest.raises(ZeroGraspError, match="channels"):
+        get_config("tiny", channels=(8, 8))
+    # round trip through a checkpoint-style dict (tuples come back as lists)
+    d = {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(full).items()}
+    assert type(full)(**d) == full
+
+
+def test_batch_targets(batch, cfg, scenes):
+    o = sum(len(s["objects"]) for s in scenes)
+    assert batch.num_objects == o and batch.scene_index.tolist() == [0, 0, 0, 1, 1]
+    assert batch.octree_in.batch_size == o and batch.octree_gt.batch_size == o
+    lat = cfg.latent_depth
+    assert batch.octree_in.nnum[lat] == o * 8 ** lat  # full latent grid
+    tg = batch.targets
+    m = int(batch.octree_gt.nnum_nempty[cfg.depth])
+    assert tg["sdf"].shape == (m,) and tg["normal"].shape == (m, 3) and tg["closing"].shape == (m, 3)
+    assert 0 < tg["graspness"].mean() < 1 and tg["graspness"].max() <= 1
+    g = tg["graspness"] > 0
+    assert torch.allclose(tg["approach"][g].norm(dim=1), torch.ones(int(g.sum())), atol=1e-5)
+    assert (tg["approach"][g] * tg["closing"][g]).sum(1).abs().max() < 1e-5
+    for d in range(lat, cfg.depth + 1):
+        assert tg["occupancy"][d].shape == (batch.octree_gt.nnum[d],)
+    # surface = voxel centre - n * sdf lies on the ground-truth surface (within sampling density)
+    centers, _ = node_centers_m(batch.octree_gt, cfg.depth, batch.centers_m, batch.half_size_m, nempty=True)
+    surf = centers - tg["normal"] * tg["sdf"][:, None] * cfg.voxel_size_m()
+    gt = np.concatenate([obj["surface_points"] for s in scenes for obj in s["objects"]])
+    dist, _ = cKDTree(gt).query(surf.numpy())
+    assert np.median(dist) < 0.4 * cfg.voxel_size_m()
+
+
+def test_estimated_normals_face_the_camera():
+    rng = np.random.default_rng(1)
+    xy = rng.uniform(-0.05, 0.05, (300, 2))
+    pts = torch.tensor(np.c_[xy, 0.6 + 0.2 * xy[:, 0]], dtype=torch.float32)  # tilted plane
+    n = estimate_normals(pts, 10)
+    expected = torch.tensor([0.2, 0.0, -1.0]) / np.hypot(0.2, 1.0)
+    assert torch.allclose(n, expected.expand_as(n), atol=1e-3)
+
+
+def test_output_shapes(batch, cfg):
+    torch.manual_seed(0)
+    net = ZeroGraspNet(cfg).train()
+    out = net(batch)
+    gt, o = batch.octree_gt, batch.num_objects
+    for d in range(cfg.latent_depth, cfg.depth + 1):
+        assert out["logits"][d].shape == (gt.nnum[d],)
+    n = gt.nnum[cfg.depth]
+    for k, c in (("sdf", None), ("graspness", None), ("quality", None), ("depth", None), ("width", None),
+                 ("normal", 3), ("approach", 3), ("closing", 3)):
+        assert out[k].shape == ((n,) if c is None else (n, c)), k
+    assert out["z"].shape == (o, cfg.z_dim) and out["kl"].shape == (o,)
+    b = cfg.occlusion_blocks
+    assert out["occlusion_fields"].shape == (o * 8 ** cfg.latent_depth, 2, b, b, b)
+    assert out["occlusion_fields"].sum() > 0
+    loss, terms = zerograsp_loss(out, batch, cfg)
+    assert torch.isfinite(loss) and set(terms) >= {"occ", "normal", "sdf", "graspness", "quality", "angle", "width", "depth", "kl", "total"}
+
+
+def test_gradients_reach_every_parameter(batch, cfg):
+    torch.manual_seed(0)
+    net = ZeroGraspNet(cfg).train()
+    loss, _ = zerograsp_loss(net(batch), batch, cfg)
+    loss.backward()
+    missing = [n for n, p in net.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0]
+    assert not missing
+    for part in ("occlusion", "multi_object", "cvae", "encoder", "decoder"):
+        assert any(n.startswith(part) for n, _ in net.named_parameters())
+
+
+@pytest.mark.parametrize("off", ["use_cvae", "use_multi_object", "use_occlusion", "all"])
+def test_parts_switch_off(batch, cfg, off):
+    flags = ("use_cvae", "use_multi_object", "use_occlusion") if off == "all" else (off,)
+    small = dataclasses.replace(cfg, **{f: False for f in flags})
+    torch.manual_seed(0)
+    net = ZeroGraspNet(small)
+    assert net.num_parameters() < ZeroGraspNet(cfg).num_parameters()
+    part = {"use_cvae": "cvae", "use_multi_object": "multi_object", "use_occlusion": "occlusion"}
+    for f in flags:
+        assert not hasattr(net, part[f])
+    out = net(batch)
+    loss, terms = zerograsp_loss(out, batch, small)
+    assert torch.isfinite(loss) and ("kl" in terms) == small.use_cvae
+    loss.backward()
+    assert all(p.grad is not None for p in net.parameters())
+
+
+def test_octree_unet_preset_is_the_baseline(scenes):
+    base, full = get_config("octree-unet"), get_config("zerograsp")
+    assert not (base.use_cvae or base.use_multi_object or base.use_occlusion)
+    net = ZeroGraspNet(base)
+    assert net.num_parameters() < ZeroGraspNet(full).num_parameters() < 3_000_000
+    batch = build_batch(scenes[1:], base)  # the full-size levels (5 mm voxels) run too
+    loss, terms = zerograsp_loss(net(batch), batch, base)
+    assert torch.isfinite(loss) and "kl" not in terms and f"occ_{base.depth}" in terms
+
+
+def test_training_lowers_loss(trained):
+    _, losses = trained
+    assert np.isfinite(losses).all()
+    assert np.mean(losses[-3:]) < 0.7 * np.mean(losses[:3])
+
+
+def test_inference_returns_camera_frame_points_near_the_input(trained, scenes, cfg):
+    net, _ = trained
+    res = net.predict(scenes)
+    assert [len(r) for r in res] == [len(s["objects"]) for s in scenes]
+    for s, objs in zip(scenes, res):
+        for obj, r in zip(s["objects"], objs):
+            assert r["object_id"] == obj["object_id"] and r["label"] == obj["label"]
+            m = len(r["points_m"])
+            assert m > 10
+            for k, shape in (("points_m", (m, 3)), ("normals", (m, 3)), ("approach", (m, 3)), ("closing", (m, 3)),
+                             ("score", (m,)), ("width_m", (m,)), ("depth_m", (m,))):
+                assert r[k].shape == shape and r[k].dtype == np.float32, k
+            assert r["width_m"].max() <= cfg.width_scale_m and r["depth_m"].max() <= cfg.depth_scale_m
+            assert np.allclose((r["approach"] * r["closing"]).sum(1), 0, atol=1e-5)
+            # camera frame: the observed points have a reconstructed point nearby, and vice versa
+            d_in, _ = cKDTree(r["points_m"]).query(obj["partial_points"])
+            d_out, _ = cKDTree(obj["surface_points"]).query(r["points_m"])
+            assert np.median(d_in) < 2 * cfg.voxel_size_m() and np.median(d_out) < 2 * cfg.voxel_size_m()
+    assert net.training is False
+
+
+def test_inference_without_targets_keeps_the_training_mode(scenes, cfg):
+    net = ZeroGraspNet(cfg).train()
+    batch = build_batch(scenes, cfg, with_targets=False)
+    assert batch.octree_gt is None and batch.targets is None
+    net.predict(batch)
+    assert net.training
+    with pytest.raises(ZeroGraspError, match="targets"):
+        net(batch, grow=False)
+    with pytest.raises(ZeroGraspError, match="prior_mean"):
+        net(build_batch(scenes, cfg), z_source="mode")
+
+
+def test_cvae_samples_differ_and_prior_mean_is_deterministic(trained, scenes):
+    net, _ = trained
+    a, b = net.predict(scenes), net.predict(scenes)
+    for ra, rb in zip(a[0] + a[1], b[0] + b[1]):
+        for k in ("points_m", "score", "approach"):
+            np.testing.assert_array_equal(ra[k], rb[k])
+    gen = torch.Generator().manual_seed(0)
+    samples = net.predict_samples(scenes, 2, generator=gen)
+    s0, s1 = [np.concatenate([r["score"] for r in s[0] + s[1]]) for s in samples]
+    assert s0.shape != s1.shape or not np.array_equal(s0, s1)
+
+
+def test_kl_divergence():
+    mu, lv = torch.randn(3, 4), torch.randn(3, 4)
+    assert torch.allclose(kl_divergence(mu, lv, mu, lv), torch.zeros(3), atol=1e-6)
+    q = torch.distributions.Normal(mu, (0.5 * lv).exp())
+    p = torch.distributions.Normal(torch.zeros(3, 4), torch.ones(3, 4))
+    expected = torch.distributions.kl_divergence(q, p).sum(1)
+    assert torch.allclose(kl_divergence(mu, lv, torch.zeros(3, 4), torch.zeros(3, 4)), expected, atol=1e-5)
+
+
+def test_multi_object_attention_stays_within_a_scene_and_is_translation_invariant():
+    torch.manual_seed(0)
+    enc = MultiObjectEncoder(24, 2, 2, 2, 0.04, 1.28).eval()
+    x, pos = torch.randn(10, 24), torch.rand(10, 3)
+    scene = torch.tensor([0] * 6 + [1] * 4)
+    y = enc(x, pos, scene)
+    x2, pos2 = x.clone(), pos.clone()
+    x2[6:] = torch.randn(4, 24)
+    pos2[6:] += 0.3
+    y2 = enc(x2, pos2, scene)
+    assert torch.allclose(y[:6], y2[:6], atol=1e-6) and not torch.allclose(y[6:], y2[6:])
+    assert torch.allclose(enc(x, pos + torch.tensor([0.2, -0.1, 0.5]), scene), y, atol=1e-4)  # RoPE: relative only
+    assert not torch.allclose(enc(x, pos * 2, scene), y, atol=1e-3)
+    with pytest.raises(ValueError, match="ordered by scene"):
+        enc(x, pos, scene.flip(0))
