@@ -23,19 +23,26 @@ origin at the TCP = centre between the finger pads):
    beyond one extreme is hidden from the camera (the far side of a ball or a can), that side
    gets ``hidden_side_margin_m`` extra. The grasp is re-centred on the extent. Too wide ->
    ``too_wide``; no points between the fingers -> ``empty``.
-5. Score = antipodal quality of the observed normals at the two pad contacts (friction cone
-   of mu), vertical-ness, centredness on the object's centroid, pad depth, width clearance and
-   visibility of the closing extremes; grasps near an earlier failed attempt on a still-present
-   object are penalised. Grasp-NMS per object.
+5. Score = antipodal quality of the two pad contacts (observed normals within the friction
+   cone of mu, bounded by the slope of the part's silhouette across the finger slab, which is
+   seen even where a side face is not), vertical-ness, centredness on the object's centroid,
+   pad depth (full when the TCP is halfway down the part's observed extent), width clearance
+   and visibility of the closing extremes; grasps near an earlier failed attempt on a
+   still-present object are penalised. Grasp-NMS per object.
 6. Best first: a depth-map free-space test of the finger volumes (a finger sample just behind
    an observed surface is probably inside a hidden part) and
    :func:`policy.gripper_collision.check_grasps` against all observed obstacle points and the
-   table -> ``collision``; then IK of the pre-grasp (from ``robot_qpos``), of the grasp along
-   the approach and of the lift -> ``ik_unreachable``. The first reachable one is chosen.
-7. Nothing valid: a top-down grasp at the centroid of the largest mask with width 0.08 m.
+   table -> ``collision``; then the executor's plan: IK of the pre-grasp seeded with
+   ``robot_qpos``, the straight approach line and the lift line (for either of the two
+   180-degree-symmetric hand orientations) -> ``ik_unreachable``. The first plannable one wins.
+7. Nothing valid: a top-down grasp at the centroid of the largest mask with width 0.08 m (no
+   object visible at all: where the optical axis meets the table), so an episode always
+   progresses.
 
 Deterministic given (obs, seed): the sampling RNG is seeded from the seed and a hash of the
-depth map. Within an episode the policy remembers its attempts (see ``reset``).
+depth map and segmentation. Within an episode the policy remembers its attempts: when the
+object it last tried is still in the next (changed) observation, grasps near that attempt are
+penalised (``repeat_*``); ``reset`` forgets them.
 """
 
 from __future__ import annotations
@@ -68,13 +75,17 @@ class GeometricConfig:
         num_samples_per_object: Grasp seed points sampled per object.
         voxel_size_m: Voxel size of the per-object clouds.
         collision_voxel_size_m: Voxel size of the obstacle cloud.
-        max_object_points: Per-object cloud is subsampled to at most this many points.
+        max_object_points: Larger per-object clouds get coarser voxels (then are subsampled)
+            down to this many points.
         min_object_pixels: Masks smaller than this (at 640 px width, scaled by area) are skipped.
         num_inplane_angles: Closing directions per approach, over 180 deg.
         tilt_angles_deg: Tilts from vertical of the extra approach directions.
         num_tilt_azimuths: Azimuths of the tilted approach directions.
         max_normal_tilt_deg: The negated-normal approach is used only this close to vertical.
         depth_offsets_m: TCP depths below the top of the grasped part, along the approach.
+        ideal_depth_range_m: The depth score peaks when the TCP reaches halfway down the
+            part's observed extent along the approach (to its first gap), clipped to this range.
+        min_pad_overlap_m: The pads must overlap this much of that extent (80 % of a shorter one).
         friction_coefficient: mu of the antipodal test (cone half angle atan(mu)).
         width_margin_m: Commanded width = object extent + this (the executor adds 1 cm).
         max_width_m: Largest commanded width.
@@ -85,6 +96,8 @@ class GeometricConfig:
         gap_bin_m: Bin size along the closing direction for the connected-part search.
         gap_bins: Empty bins that separate two parts (a finger must fit in the gap).
         contact_band_m: Points this close to an extreme count as its contact.
+        silhouette_band_m: The closing extremes are also measured this far beyond the finger
+            slab, on both sides: their slope is the contact's tilt about the approach.
         unknown_contact_score: Antipodal score of a contact side without observed normals.
         max_points_in_collision: Obstacle points tolerated inside the hand boxes (noise).
         min_points_between_fingers: Fewer obstacle points in the closing region = empty.
@@ -109,13 +122,15 @@ class GeometricConfig:
     num_samples_per_object: int = 150
     voxel_size_m: float = 0.003
     collision_voxel_size_m: float = 0.004
-    max_object_points: int = 700
+    max_object_points: int = 400
     min_object_pixels: int = 40
     num_inplane_angles: int = 12
     tilt_angles_deg: tuple[float, ...] = (20.0, 40.0)
     num_tilt_azimuths: int = 8
     max_normal_tilt_deg: float = 60.0
-    depth_offsets_m: tuple[float, ...] = (0.008, 0.016, 0.024, 0.032)
+    depth_offsets_m: tuple[float, ...] = (0.01, 0.02, 0.03)
+    ideal_depth_range_m: tuple[float, float] = (0.008, 0.025)
+    min_pad_overlap_m: float = 0.012
     friction_coefficient: float = 0.5
     width_margin_m: float = 0.01
     max_width_m: float = MAX_WIDTH_M
@@ -126,6 +141,7 @@ class GeometricConfig:
     gap_bin_m: float = 0.004
     gap_bins: int = 3
     contact_band_m: float = 0.004
+    silhouette_band_m: float = 0.008
     unknown_contact_score: float = 0.5
     max_points_in_collision: int = 1
     min_points_between_fingers: int = 8
@@ -134,7 +150,7 @@ class GeometricConfig:
     max_blocked_samples: int = 2
     nms_distance_m: float = 0.008
     nms_angle_deg: float = 15.0
-    max_collision_checks: int = 240
+    max_collision_checks: int = 120
     max_ik_checks: int = 40
     max_line_checks: int = 6
     line_check_dt_s: float = 0.01
@@ -171,7 +187,9 @@ def _organised_points(depth: np.ndarray, K: np.ndarray, cam_to_world: np.ndarray
     return pc @ cam_to_world[:3, :3].T + cam_to_world[:3, 3]
 
 
-def _image_normals(points: np.ndarray, depth: np.ndarray, seg: np.ndarray, cam_pos: np.ndarray, step: int) -> np.ndarray:
+def _image_normals(
+    points: np.ndarray, depth: np.ndarray, seg: np.ndarray, cam_pos: np.ndarray, step: int
+) -> np.ndarray:
     """(H, W, 3) normals from neighbouring pixels (same label, no depth jump), towards the camera."""
     H, W = depth.shape
     s = step
@@ -285,14 +303,6 @@ def _box_corner_offsets(R: np.ndarray, opening_m: float) -> np.ndarray:
     return np.min(np.einsum("fj,cj->fc", R[:, 2, :], corners), axis=1)
 
 
-def _rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
-    """Angles [rad] between rotations Ra (N, 3, 3) and Rb (3, 3), 180 deg gripper symmetry."""
-    tr = np.einsum("nij,ij->n", Ra, Rb)
-    flip = Rb @ np.diag([1.0, -1.0, -1.0])
-    tr = np.maximum(tr, np.einsum("nij,ij->n", Ra, flip))
-    return np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
-
-
 # ------------------------------------------------------------------------------- policy
 class GeometricPolicy:
     """Antipodal sampling on the observed point cloud; see the module docstring.
@@ -321,7 +331,20 @@ class GeometricPolicy:
 
     # ------------------------------------------------------------------ act
     def act(self, obs: dict) -> PolicyOutput:
-        """Choose a grasp from an observation of ``ZeroGraspPick-v0`` (see the module docstring)."""
+        """Choose a grasp from an observation of ``ZeroGraspPick-v0`` (see the module docstring).
+
+        Args:
+            obs: The observation dict; reads ``depth`` (H, W) [m], ``segmentation`` (H, W),
+                ``intrinsics`` (3, 3), ``cam_to_world`` (4, 4) and ``robot_qpos`` (9,) only.
+
+        Returns:
+            The chosen grasp (never None: a fallback grasp if nothing valid was found, see
+            ``debug["fallback"]``), the best collision-free candidates, a sample of rejected
+            grasps with their reasons, the obstacle cloud (N, 3) [m] and debug timings/counts.
+
+        Raises:
+            ValueError: Arrays of the wrong shape (the message gives expected vs found).
+        """
         cfg = self.config
         t0 = time.perf_counter()
         timings: dict[str, float] = {}
@@ -329,9 +352,14 @@ class GeometricPolicy:
         seg = np.asarray(obs["segmentation"]).astype(np.int32)
         K = np.asarray(obs["intrinsics"], dtype=np.float64)
         cam_to_world = np.asarray(obs["cam_to_world"], dtype=np.float64)
-        q_now = np.asarray(obs["robot_qpos"], dtype=np.float64)[:7]
+        qpos = np.asarray(obs["robot_qpos"], dtype=np.float64).reshape(-1)
         if depth.ndim != 2 or seg.shape != depth.shape:
             raise ValueError(f"depth/segmentation: expected equal (H, W) shapes, found {depth.shape}, {seg.shape}")
+        if K.shape != (3, 3) or cam_to_world.shape != (4, 4):
+            raise ValueError(f"intrinsics/cam_to_world: expected (3, 3)/(4, 4), found {K.shape}/{cam_to_world.shape}")
+        if len(qpos) < 7:
+            raise ValueError(f"robot_qpos: expected shape (9,), found {qpos.shape}")
+        q_now = qpos[:7]
 
         key = zlib.crc32(depth.tobytes()) ^ zlib.crc32(seg.tobytes())
         labels_present = set(np.unique(seg).tolist()) - {0}
@@ -346,8 +374,16 @@ class GeometricPolicy:
         T_cam_world = np.linalg.inv(cam_to_world)
         P = _organised_points(depth, K, cam_to_world)
         step = max(1, int(round(depth.shape[1] / 320)))
-        view = _View(depth, K, T_cam_world, cam_to_world[:3, 3].copy(), P,
-                     _image_normals(P, depth, seg, cam_to_world[:3, 3], step), seg)
+        normals = np.full(P.shape, np.nan)
+        rows, cols = np.nonzero(seg > 0)
+        if len(rows):  # normals are only needed on objects: their bounding box
+            pad = step + 2
+            r0, r1 = max(0, rows.min() - pad), min(depth.shape[0], rows.max() + pad + 1)
+            c0, c1 = max(0, cols.min() - pad), min(depth.shape[1], cols.max() + pad + 1)
+            normals[r0:r1, c0:c1] = _image_normals(
+                P[r0:r1, c0:c1], depth[r0:r1, c0:c1], seg[r0:r1, c0:c1], cam_to_world[:3, 3], step
+            )
+        view = _View(depth, K, T_cam_world, cam_to_world[:3, 3].copy(), P, normals, seg)
         valid = depth > 0
         obstacle_mask = valid & ((seg > 0) | (P[..., 2] > 0.01))
         obstacles, _ = _voxel_mean(P[obstacle_mask], cfg.collision_voxel_size_m)
@@ -360,6 +396,9 @@ class GeometricPolicy:
             if m.sum() < min_px:
                 continue
             pts, nrm = _voxel_mean(P[m], cfg.voxel_size_m, view.normals[m])
+            if len(pts) > cfg.max_object_points:  # coarser voxels keep the extent, unlike subsampling
+                coarse = cfg.voxel_size_m * np.sqrt(len(pts) / cfg.max_object_points)
+                pts, nrm = _voxel_mean(P[m], coarse, view.normals[m])
             if len(pts) > cfg.max_object_points:
                 keep = np.sort(rng.choice(len(pts), cfg.max_object_points, replace=False))
                 pts, nrm = pts[keep], nrm[keep]
@@ -400,21 +439,21 @@ class GeometricPolicy:
 
         fallback = chosen is None
         if fallback:
-            chosen, chosen_label = self._fallback(objects)
+            chosen, chosen_label = self._fallback(objects, view)
         candidates = [g for g, _ in survivors[: cfg.num_candidates_out]]
         if chosen is not None:
             self._pending = (chosen_label, chosen.position_world_m.copy(), chosen.rotation_world.copy())
         timings["total_s"] = time.perf_counter() - t0
-        all_pts = np.concatenate([obstacles] + [o[1] for o in objects]) if objects else obstacles
         return PolicyOutput(
             grasp=chosen,
             candidates=candidates,
             rejected=[(g, r) for r, gs in rejected.items() for g in gs],
-            points_world_m=all_pts,
+            points_world_m=obstacles,
             debug={
                 "timings": timings,
                 "counts": counts,
                 "target_label": chosen_label,
+                "object_labels": [o[0] for o in objects],
                 "fallback": fallback,
                 "failures_remembered": len(self._failures),
             },
@@ -507,10 +546,14 @@ class GeometricPolicy:
         a_z = R[:, 2, 0]
         lim_z = np.maximum(cfg.table_clearance_m - o, cfg.min_tcp_height_m)
 
-        res = {k: [] for k in ("pos", "R", "width", "tcp_depth", "q_lo", "q_hi", "n_lo", "n_hi",
-                               "hid_lo", "hid_hi", "width_obj", "status")}
+        keys = ("pos", "R", "width", "tcp_depth", "ideal_depth", "q_lo", "q_hi", "n_lo", "n_hi",
+                "s_lo", "s_hi", "hid_lo", "hid_hi", "width_obj", "status")
+        res = {k: [] for k in keys}
         chunk = max(1, 1500000 // max(len(pts), 1))
         big = np.float32(1e3)
+        hw = hf + cfg.silhouette_band_m
+        sil_in = hf - 0.004  # silhouette bands: |z| in [hf - 4 mm, hf + band]
+        sil_dz = sil_in + hw  # distance between the two band centres
         levels = np.array([-ph, 0.0, ph])
         for s in range(0, F, chunk):
             e = min(F, s + chunk)
@@ -523,12 +566,16 @@ class GeometricPolicy:
             sz = np.sum(sp * Rc[:, :, 2], axis=1).astype(np.float32)
             zf = px[None] * Z[:, 0:1] + py[None] * Z[:, 1:2] + pz[None] * Z[:, 2:3] - sz[:, None]
             yf = px[None] * Y[:, 0:1] + py[None] * Y[:, 1:2] + pz[None] * Y[:, 2:3] - sy[:, None]
-            slab = (np.abs(zf) <= hf) & (np.abs(yf) <= nb * bw)
+            # Wide slab: the finger slab |z| <= hf plus silhouette bands on both sides of it.
+            slab = (np.abs(zf) <= hw) & (np.abs(yf) <= nb * bw)
             # From here on: flat (ragged) arrays over the slab entries, grouped by frame. Every
             # frame holds at least its seed (y = z = 0), so no group is empty.
             fi, mi = np.nonzero(slab)
             starts = np.searchsorted(fi, np.arange(f))
             ye = yf[fi, mi]
+            ze = zf[fi, mi]
+            ins = np.abs(ze) <= hf  # inside the finger slab
+            band_a, band_b = ze <= -sil_in, ze >= sil_in
             A = Rc[:, :, 0].astype(np.float32)
             sx = np.sum(sp * Rc[:, :, 0], axis=1).astype(np.float32)
             xe = (px[None] * A[:, 0:1] + py[None] * A[:, 1:2] + pz[None] * A[:, 2:3] - sx[:, None])[fi, mi]
@@ -536,7 +583,7 @@ class GeometricPolicy:
             noke = normal_ok[mi]
             be = np.clip(np.round(ye / bw).astype(np.int64) + nb, 0, B - 1)
             occ = np.zeros((f, B), dtype=bool)
-            occ[fi, be] = True
+            occ[fi[ins], be[ins]] = True
             occ[:, nb] = True  # the seed's own bin
             emp = np.concatenate([~occ, np.ones((f, g), dtype=bool)], axis=1).astype(np.int32)
             cs = np.concatenate([np.zeros((f, 1), np.int32), np.cumsum(emp, axis=1)], axis=1)
@@ -546,16 +593,53 @@ class GeometricPolicy:
             csl = np.concatenate([np.zeros((f, 1), np.int32), np.cumsum(emp_l, axis=1)], axis=1)
             run_l = (csl[:, g + 1:g + 1 + B] - csl[:, 1:1 + B]) == g  # bins j-g+1..j all empty
             l_idx = nb - np.argmax(run_l[:, nb::-1], axis=1)
-            inseg = (be > l_idx[fi]) & (be < r_idx[fi])
+            inseg_w = (be > l_idx[fi]) & (be < r_idx[fi])
+            inseg = inseg_w & ins
             x_top = np.minimum.reduceat(np.where(inseg, xe, big), starts)
             has = x_top < big
+            # The part's observed extent along the approach, down to its first gap (a U block's
+            # prong seen from its tip: the pads must not slide past it into the gap).
+            bx = np.floor((xe - np.where(has, x_top, 0)[fi]) / bw).astype(np.int64)
+            Bx = int(np.ceil((depths[-1] + ph) / bw)) + g + 1
+            occ_x = np.zeros((f, Bx), dtype=bool)
+            okx = inseg & (bx >= 0) & (bx < Bx)
+            occ_x[fi[okx], bx[okx]] = True
+            emp_x = np.concatenate([~occ_x, np.ones((f, g), dtype=bool)], axis=1).astype(np.int32)
+            csx = np.concatenate([np.zeros((f, 1), np.int32), np.cumsum(emp_x, axis=1)], axis=1)
+            gap_at = np.argmax((csx[:, g:g + Bx] - csx[:, :Bx]) == g, axis=1)  # first empty run
+            before_gap = inseg & (bx < gap_at[fi])
+            x_bot = np.maximum.reduceat(np.where(before_gap, xe, -big), starts)
+            x_bot = np.where(x_bot > -big / 2, x_bot, x_top)
+            # Only a top face seen in the slab (the side faces are edge-on or hidden): the
+            # part is taken to go down to the table (at most 5 cm).
+            with np.errstate(divide="ignore", invalid="ignore"):
+                to_table = np.where(a_z[s:e] < -1e-6, (sp[:, 2] + a_z[s:e] * x_top) / -a_z[s:e], 0.0)
+            flat = (x_bot - x_top) < 0.008
+            x_bot = np.where(flat, x_top + np.clip(to_table, x_bot - x_top, 0.05), x_bot)
+            # Ideal TCP depth: halfway down the part's observed extent along the approach.
+            ideal = np.clip(0.5 * (x_bot - x_top), cfg.ideal_depth_range_m[0], cfg.ideal_depth_range_m[1])
             # TCP z = seed z + a_z * tcp_x (+ closing z * centre, ignored: table re-checked later)
             with np.errstate(divide="ignore", invalid="ignore"):
                 x_max = np.where(a_z[s:e] < -1e-6, (lim_z[s:e] - sp[:, 2]) / a_z[s:e], np.inf)
+            # Silhouette slope of each closing extreme across the finger slab: the contact
+            # normal's tilt about the approach, seen even where the side face is not (measured
+            # once down to the deepest pads, not per depth).
+            fr_w = inseg_w & (xe <= (np.minimum(x_top + depths[-1], x_max) + ph).astype(np.float32)[fi])
+            q_sil = []
+            for red, fill in ((np.minimum, big), (np.maximum, -big)):
+                ya = red.reduceat(np.where(fr_w & band_a, ye, fill), starts)
+                yb = red.reduceat(np.where(fr_w & band_b, ye, fill), starts)
+                okab = (np.abs(ya) < big / 2) & (np.abs(yb) < big / 2)
+                slope = (yb - ya) / sil_dz
+                q_sil.append(np.where(okab, 1.0 / np.sqrt(1.0 + slope**2), np.nan))
             band = cfg.contact_band_m
             for k in range(Dn):
                 tcp_x = np.minimum(x_top + depths[k], x_max)
-                reach = tcp_x + ph >= x_top + 0.004  # pads reach at least 4 mm into the part
+                # The pads must overlap the part's observed extent: min_pad_overlap_m of it, or
+                # most of it when it is shorter (at least 4 mm: its hidden part goes deeper).
+                extent = np.maximum(x_bot - x_top, 0.004)
+                overlap = np.minimum(tcp_x + ph, x_top + extent) - np.maximum(tcp_x - ph, x_top)
+                reach = overlap >= np.minimum(cfg.min_pad_overlap_m, 0.8 * extent) - 1e-9
                 tx = tcp_x.astype(np.float32)[fi]
                 fr = inseg & (xe <= tx + ph)
                 nfr = np.add.reduceat(fr.astype(np.int32), starts)
@@ -566,9 +650,11 @@ class GeometricPolicy:
                 c_lo = pad & (ye <= y_lo[fi] + band)
                 n_hi = np.add.reduceat(c_hi.astype(np.int32), starts)
                 n_lo = np.add.reduceat(c_lo.astype(np.int32), starts)
-                with np.errstate(invalid="ignore", divide="ignore"):
-                    q_hi = np.where(n_hi > 0, np.add.reduceat(np.where(c_hi, nye, 0), starts) / np.maximum(n_hi, 1), np.nan)
-                    q_lo = np.where(n_lo > 0, np.add.reduceat(np.where(c_lo, -nye, 0), starts) / np.maximum(n_lo, 1), np.nan)
+                # Mean normal component along the outward closing direction at each contact.
+                q_hi = np.add.reduceat(np.where(c_hi, nye, 0), starts) / np.maximum(n_hi, 1)
+                q_lo = np.add.reduceat(np.where(c_lo, -nye, 0), starts) / np.maximum(n_lo, 1)
+                q_hi = np.where(n_hi > 0, q_hi, np.nan)
+                q_lo = np.where(n_lo > 0, q_lo, np.nan)
                 # Hidden closing sides: is the space just beyond each extreme seen as free?
                 y_lo_s = np.where(nfr > 0, y_lo, 0.0)
                 y_hi_s = np.where(nfr > 0, y_hi, 0.0)
@@ -594,8 +680,11 @@ class GeometricPolicy:
                 res["R"].append(Rc)
                 res["width"].append(width_cmd)
                 res["tcp_depth"].append(tcp_x - x_top)
+                res["ideal_depth"].append(ideal)
                 res["q_lo"].append(q_lo)
                 res["q_hi"].append(q_hi)
+                res["s_lo"].append(q_sil[0])
+                res["s_hi"].append(q_sil[1])
                 res["n_lo"].append(n_lo)
                 res["n_hi"].append(n_hi)
                 res["hid_lo"].append(hidden[:, 0])
@@ -612,18 +701,27 @@ class GeometricPolicy:
         phi = np.arctan(cfg.friction_coefficient)
         hi_cos, lo_cos = np.cos(phi), np.cos(2 * phi)
 
-        def side(q, n):
-            s = np.clip((q - lo_cos) / (hi_cos - lo_cos), 0.0, 1.0)
-            return np.where((n >= 2) & np.isfinite(q), s, cfg.unknown_contact_score)
+        def side(q, n, q_sil):
+            # Observed normals where there are some; the silhouette slope bounds them (and
+            # stands in, slightly discounted, where the contact face is not seen).
+            has_n = (n >= 2) & np.isfinite(q)
+            has_s = np.isfinite(q_sil)
+            cos = np.where(has_n & has_s, np.minimum(q, q_sil),
+                           np.where(has_n, q, np.where(has_s, 0.97 * q_sil, np.nan)))
+            s = np.clip((cos - lo_cos) / (hi_cos - lo_cos), 0.0, 1.0)
+            return np.where(np.isfinite(cos), s, cfg.unknown_contact_score)
 
-        s_lo, s_hi = side(c["q_lo"], c["n_lo"]), side(c["q_hi"], c["n_hi"])
+        s_lo = side(c["q_lo"], c["n_lo"], c["s_lo"])
+        s_hi = side(c["q_hi"], c["n_hi"], c["s_hi"])
         antipodal = 0.5 * (np.minimum(s_lo, s_hi) + 0.5 * (s_lo + s_hi))
         a = c["R"][:, :, 0]
         vertical = np.clip((-a[:, 2] - 0.5) / 0.5, 0.0, 1.0)
         d = centroid - c["pos"]
         d_perp = np.linalg.norm(d - np.sum(d * a, axis=1, keepdims=True) * a, axis=1)
         centred = np.clip(1.0 - d_perp / 0.04, 0.0, 1.0)
-        depth = np.clip(c["tcp_depth"] / 0.02, 0.0, 1.0)
+        # Peaks when the TCP is at the ideal depth; deeper slides the pads off the part's end.
+        rel = c["tcp_depth"] / c["ideal_depth"]
+        depth = np.clip(np.where(rel <= 1.0, rel, 2.0 - rel), 0.0, 1.0)
         clearance = np.clip((cfg.max_object_width_m - c["width_obj"]) / 0.02, 0.0, 1.0)
         visible = 1.0 - 0.5 * (c["hid_lo"].astype(float) + c["hid_hi"].astype(float))
         score = (0.35 * antipodal + 0.15 * vertical + 0.15 * centred + 0.15 * depth
@@ -640,19 +738,27 @@ class GeometricPolicy:
     def _nms(self, pos, R, score):
         """Indices of the grasps kept by greedy grasp-NMS, best first."""
         cfg = self.config
-        order = np.argsort(-score, kind="stable")
-        order = order[: 3 * self.config.max_collision_checks]
+        order = np.argsort(-score, kind="stable")[: 3 * cfg.max_collision_checks]
+        p, Rm = pos[order], R[order]
+        near = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=2) < cfg.nms_distance_m
+        ii, jj = np.nonzero(np.triu(near, 1))
+        if len(ii):
+            tr = np.einsum("nij,nij->n", Rm[ii], Rm[jj])
+            flip = np.diag([1.0, -1.0, -1.0])
+            tr = np.maximum(tr, np.einsum("nij,nij->n", Rm[ii], Rm[jj] @ flip))
+            close = np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)) < np.radians(cfg.nms_angle_deg)
+            ii, jj = ii[close], jj[close]
+        suppressed = np.zeros(len(order), dtype=bool)
+        by_row = np.split(jj, np.searchsorted(ii, np.arange(1, len(order)))) if len(ii) else None
         kept: list[int] = []
-        max_ang = np.radians(cfg.nms_angle_deg)
-        for i in order:
-            if kept:
-                kp = np.asarray(kept)
-                near = np.linalg.norm(pos[kp] - pos[i], axis=1) < cfg.nms_distance_m
-                if near.any() and np.any(_rotation_angle(R[kp[near]], R[i]) < max_ang):
-                    continue
-            kept.append(int(i))
+        for i in range(len(order)):
+            if suppressed[i]:
+                continue
+            kept.append(int(order[i]))
             if len(kept) >= cfg.max_collision_checks:
                 break
+            if by_row is not None:
+                suppressed[by_row[i]] = True
         return np.asarray(kept, dtype=np.int64)
 
     # --------------------------------------------------------------- collision
@@ -767,13 +873,28 @@ class GeometricPolicy:
                 return h
         return None
 
-    def _fallback(self, objects) -> tuple[Grasp | None, int | None]:
-        """Top-down grasp at the centroid of the largest mask, fully open."""
-        if not objects:
-            return None, None
-        lab, pts, _, _ = max(objects, key=lambda o: o[3])
-        c = pts.mean(axis=0)
-        top = float(pts[:, 2].max())
+    def _fallback(self, objects, view: _View) -> tuple[Grasp, int | None]:
+        """Top-down grasp at the centroid of the largest mask, fully open.
+
+        Without any visible object (e.g. one knocked out of the camera's view) it aims where
+        the optical axis meets the table, so that the episode still progresses.
+        """
+        lab = None
+        if objects:
+            lab, pts, _, _ = max(objects, key=lambda o: o[3])
+        else:
+            m = (view.seg > 0) & (view.depth > 0)
+            pts = view.points[m]
+        if len(pts):
+            c = pts.mean(axis=0)
+            top = float(pts[:, 2].max())
+        else:
+            axis = view.T_cam_world[2, :3]  # optical axis in the world (row 2 of R_cam_world)
+            origin = view.cam_pos
+            t = -origin[2] / axis[2] if abs(axis[2]) > 1e-6 else 0.5
+            c = origin + t * axis if abs(axis[2]) > 1e-6 else origin.copy()
+            top = 0.04
+        c = np.array(c, dtype=float)
         c[2] = max(self.config.min_tcp_height_m + 0.005, top - 0.02)
         R = np.column_stack([_DOWN, [0.0, 1.0, 0.0], np.cross(_DOWN, [0.0, 1.0, 0.0])])
         return Grasp(c, R, float(self.config.max_width_m), 0.0), lab

@@ -1,0 +1,94 @@
+"""Save and load network weights as safetensors (the format the project ships).
+
+A weights file holds the model tensors and, in its metadata, the ``ModelConfig`` as JSON
+(``"config"``) plus free-form provenance (``"provenance"``: data, steps, wall time). Loading
+rebuilds the network from the stored config and checks every tensor name and shape, so a
+mismatched file fails with a message naming the file and the mismatch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, safe_open, save_file
+
+from zerograsp_env.errors import ZeroGraspError
+
+from .model import ModelConfig, ZeroGraspNet
+
+__all__ = ["DEFAULT_WEIGHTS", "save_weights", "load_weights", "load_model"]
+
+#: The weights the policy loads by default.
+DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "zerograsp.safetensors"
+
+
+def save_weights(model: ZeroGraspNet, path: str | Path, provenance: dict | None = None) -> Path:
+    """Write ``model``'s tensors and config to ``path`` (parent folders created)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tensors = {k: v.detach().to("cpu").contiguous() for k, v in model.state_dict().items()}
+    meta = {"config": json.dumps(dataclasses.asdict(model.config)), "provenance": json.dumps(provenance or {})}
+    save_file(tensors, str(path), metadata=meta)
+    return path
+
+
+def _read(path: Path) -> tuple[dict[str, torch.Tensor], dict]:
+    if not path.is_file():
+        raise ZeroGraspError(f"weights file {str(path)!r} does not exist; train with `python -m policy.train` first")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata() or {}
+        tensors = load_file(str(path))
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise ZeroGraspError(f"weights file {str(path)!r} is not a readable safetensors file: {exc}") from exc
+    return tensors, meta
+
+
+def load_model(path: str | Path | None = None, config: ModelConfig | None = None, device: str = "cpu") -> ZeroGraspNet:
+    """Build the network from a weights file (default :data:`DEFAULT_WEIGHTS`).
+
+    Args:
+        path: Weights file.
+        config: Expected configuration; default the one stored in the file.
+        device: Torch device.
+
+    Raises:
+        ZeroGraspError: Missing or unreadable file, no stored config, or tensors that do not
+            match the network (missing, unexpected or differently shaped, named in the message).
+    """
+    path = Path(path) if path is not None else DEFAULT_WEIGHTS
+    tensors, meta = _read(path)
+    if config is None:
+        if "config" not in meta:
+            raise ZeroGraspError(f"weights file {str(path)!r} has no 'config' metadata; pass the config explicitly")
+        config = ModelConfig(**json.loads(meta["config"]))
+    model = ZeroGraspNet(config)
+    load_weights(model, path, tensors=tensors)
+    return model.to(device).eval()
+
+
+def load_weights(model: ZeroGraspNet, path: str | Path, tensors: dict | None = None) -> ZeroGraspNet:
+    """Load the tensors of ``path`` into ``model``, checking names and shapes strictly."""
+    path = Path(path)
+    if tensors is None:
+        tensors, _ = _read(path)
+    expected = model.state_dict()
+    missing = sorted(set(expected) - set(tensors))
+    unexpected = sorted(set(tensors) - set(expected))
+    wrong = sorted(k for k in set(expected) & set(tensors) if tuple(expected[k].shape) != tuple(tensors[k].shape))
+    if missing or unexpected or wrong:
+        parts = []
+        if missing:
+            parts.append(f"missing {len(missing)} tensors (e.g. {missing[:3]})")
+        if unexpected:
+            parts.append(f"unexpected {len(unexpected)} tensors (e.g. {unexpected[:3]})")
+        if wrong:
+            k = wrong[0]
+            parts.append(f"{len(wrong)} shape mismatches (e.g. {k}: file {tuple(tensors[k].shape)} vs model {tuple(expected[k].shape)})")
+        raise ZeroGraspError(f"weights file {str(path)!r} does not match the network: " + "; ".join(parts))
+    model.load_state_dict(tensors, strict=True)
+    return model

@@ -1,0 +1,128 @@
+"""Tests of policy.geometric: antipodal grasps from the observed point cloud only."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from policy.base import make_policy
+from policy.geometric import GeometricConfig, GeometricPolicy
+from zerograsp_env.camera import depth_to_points_world
+from zerograsp_env.grasp import MAX_WIDTH_M, invalid_action_reason
+
+OBS_KEYS = ("rgb", "depth", "segmentation", "intrinsics", "cam_to_world", "robot_qpos")
+
+
+def frozen_obs(obs: dict) -> dict:
+    """A plain dict of read-only copies of the observation arrays (nothing else reachable)."""
+    out = {}
+    for k in OBS_KEYS:
+        a = np.array(obs[k], copy=True)
+        a.setflags(write=False)
+        out[k] = a
+    return out
+
+
+def observed_centroid(obs: dict, label: int) -> np.ndarray:
+    mask = obs["segmentation"] == label
+    return depth_to_points_world(obs["depth"], obs["intrinsics"], obs["cam_to_world"], mask).mean(axis=0)
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    """Observations of three 1-object scenes (built-in objects, 320x240), env closed after."""
+    env = gym.make("ZeroGraspPick-v0", num_objects=1, width=320, height=240)
+    out = []
+    for seed in (0, 1, 2):
+        obs, info = env.reset(seed=seed)
+        out.append((frozen_obs(obs), info["object_names"][0]))
+    env.close()  # the policy below sees only the observation dicts
+    return out
+
+
+@pytest.fixture(scope="module")
+def policy():
+    return GeometricPolicy()
+
+
+def test_grasp_on_the_observed_object(scenes, policy):
+    for obs, name in scenes:
+        policy.reset(0)
+        out = policy.act(obs)
+        g = out.grasp
+        assert g is not None and not out.debug["fallback"], name
+        assert invalid_action_reason(g.to_action()) is None
+        centroid = observed_centroid(obs, 1)
+        assert np.linalg.norm(g.position_world_m - centroid) < 0.03, (name, g.position_world_m, centroid)
+        assert 0.0 < g.width_m <= MAX_WIDTH_M
+        assert g.position_world_m[2] > 0.01, name  # TCP above the table
+        assert g.approach_world[2] < 0.0, name  # approaches from above
+        np.testing.assert_allclose(g.rotation_world.T @ g.rotation_world, np.eye(3), atol=1e-9)
+        assert out.debug["target_label"] == 1
+        # Display data: ranked candidates, reasons, the cloud, timings.
+        assert out.candidates and all(a.score >= b.score for a, b in zip(out.candidates, out.candidates[1:]))
+        assert {r for _, r in out.rejected} <= {"too_wide", "empty", "collision", "ik_unreachable"}
+        assert out.points_world_m.ndim == 2 and out.points_world_m.shape[1] == 3
+        assert out.debug["timings"]["total_s"] > 0
+
+
+def test_act_reads_only_the_observation(scenes):
+    obs, _ = scenes[0]
+    before = {k: obs[k].copy() for k in OBS_KEYS}
+    pol = GeometricPolicy()  # built without any env
+    out = pol.act(obs)  # read-only arrays: any write would raise
+    assert out.grasp is not None
+    for k in OBS_KEYS:
+        np.testing.assert_array_equal(obs[k], before[k])
+    # rgb is not needed: the grasp is the same without it.
+    no_rgb = {k: v for k, v in obs.items() if k != "rgb"}
+    g2 = GeometricPolicy().act(no_rgb).grasp
+    np.testing.assert_array_equal(g2.to_action(), out.grasp.to_action())
+
+
+def test_deterministic_given_obs_and_seed(scenes):
+    obs, _ = scenes[1]
+    a = GeometricPolicy(seed=3).act(obs).grasp.to_action()
+    b = GeometricPolicy(seed=3).act(obs).grasp.to_action()
+    np.testing.assert_array_equal(a, b)
+    pol = GeometricPolicy(seed=3)
+    pol.act(obs)
+    np.testing.assert_array_equal(pol.act(obs).grasp.to_action(), a)  # the same obs again
+    pol.reset(3)
+    np.testing.assert_array_equal(pol.act(obs).grasp.to_action(), a)
+
+
+def test_fallback_without_a_valid_grasp(scenes):
+    obs, _ = scenes[0]
+    # No object in the segmentation: still a valid grasp, aimed at the table in view.
+    empty = dict(obs, segmentation=np.zeros_like(obs["segmentation"]))
+    out = GeometricPolicy().act(empty)
+    assert out.debug["fallback"] and out.grasp is not None
+    assert invalid_action_reason(out.grasp.to_action()) is None
+    # Nothing fits a 1 mm opening: top-down at the centroid of the mask, fully open.
+    out = GeometricPolicy(GeometricConfig(max_object_width_m=0.001)).act(obs)
+    assert out.debug["fallback"] and out.grasp.width_m == MAX_WIDTH_M
+    assert np.linalg.norm(out.grasp.position_world_m[:2] - observed_centroid(obs, 1)[:2]) < 0.02
+    np.testing.assert_allclose(out.grasp.approach_world, [0.0, 0.0, -1.0])
+    assert any(r == "too_wide" for _, r in out.rejected)
+
+
+def test_bad_observation_shapes(scenes):
+    obs, _ = scenes[0]
+    with pytest.raises(ValueError, match="depth/segmentation"):
+        GeometricPolicy().act(dict(obs, segmentation=obs["segmentation"][:-1]))
+
+
+def test_picks_a_box_closed_loop(box_dir):
+    env = gym.make("ZeroGraspPick-v0", num_objects=1, object_dir=box_dir, width=320, height=240)
+    try:
+        obs, _ = env.reset(seed=0)
+        pol = make_policy("geometric", env)
+        assert isinstance(pol, GeometricPolicy)
+        out = pol.act(frozen_obs(obs))
+        _, reward, terminated, _, info = env.step(out.grasp.to_action())
+        assert info["attempt"]["success"], info["attempt"]
+        assert reward == 1.0 and terminated
+    finally:
+        env.close()
