@@ -29,9 +29,9 @@ class ClutterConfig:
     drop_height_m: float = 0.02
     gap_m: float = 0.01
     max_settle_time_s: float = 4.0
-    rest_linear_speed_m_s: float = 0.005
-    rest_angular_speed_rad_s: float = 0.05
-    rest_duration_s: float = 0.2
+    rest_linear_speed_m_s: float = 0.001
+    rest_angular_speed_rad_s: float = 0.02
+    rest_duration_s: float = 0.3
     max_redrops: int = 3
 
 

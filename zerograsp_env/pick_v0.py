@@ -8,6 +8,7 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+import trimesh
 from gymnasium import spaces
 
 from .camera import CameraConfig, CameraRenderer, DepthNoiseConfig, apply_depth_noise, cam_to_world_opencv
@@ -87,8 +88,8 @@ class ZeroGraspPickEnv(gym.Env):
     ``max_attempts_per_object`` failed attempts (3, as in the paper's robot protocol).
     Registration adds a ``TimeLimit`` of 40 steps.
 
-    Every attempt is attributed to the remaining object whose surface is nearest to the grasp
-    position (to the one with the fewest attempts if the position is not finite). Success =
+    Every attempt is attributed to the remaining object whose true surface is nearest to the
+    grasp position (the one containing it, if any) (to the one with the fewest attempts if the position is not finite). Success =
     that object ends in the drop bin (not merely held after the lift). ``info["attempt"]``
     describes the step's attempt (object, attempt number, success, failure reason from
     :data:`zerograsp_env.executor.FAILURE_REASONS`), ``info["attempt_log"]`` all attempts so
@@ -223,8 +224,8 @@ class ZeroGraspPickEnv(gym.Env):
         for other in picked:
             if other != label:
                 self.protocol.mark_removed(other, success=True)
-        for other in lost:  # knocked off the table: out of reach for good
-            self.protocol.mark_removed(other, success=False, reason="fell_off_table")
+        for other in lost:  # knocked off the table or out of the camera's pick area for good
+            self.protocol.mark_removed(other, success=False, reason="left_pick_area")
         # Objects that used up their attempts leave the cell.
         for obj in self.protocol.objects:
             if obj.removed and obj.label - 1 not in self.sim.removed:
@@ -289,12 +290,14 @@ class ZeroGraspPickEnv(gym.Env):
         if not np.all(np.isfinite(pos)):
             return min(remaining, key=lambda lab: (self.protocol.objects[lab - 1].attempts, lab))
 
-        def surface_distance(lab: int) -> float:
+        def signed_distance(lab: int) -> float:
+            """Distance from ``pos`` to the object's true surface, negative inside it [m]."""
             T = self.sim.object_pose(lab - 1)
-            pts = self.sim.objects[lab - 1].vertices_m @ T[:3, :3].T + T[:3, 3]
-            return float(np.min(np.linalg.norm(pts - pos, axis=1)))
+            local = (pos - T[:3, 3]) @ T[:3, :3]  # grasp position in the object frame
+            mesh = self.sim.objects[lab - 1].trimesh()
+            return -float(trimesh.proximity.signed_distance(mesh, local[None])[0])
 
-        return min(remaining, key=surface_distance)
+        return min(remaining, key=signed_distance)
 
     def _bin_and_lost(self) -> tuple[list[int], list[int]]:
         """Labels of remaining objects now in the bin, and of those that fell off the table."""
@@ -303,7 +306,7 @@ class ZeroGraspPickEnv(gym.Env):
             p = self.sim.object_position(lab - 1)
             if self.layout.in_bin(p):
                 picked.append(lab)
-            elif not self.layout.on_table(p):
+            elif not self.layout.on_table(p) or not self.layout.near_pick_area(p):
                 lost.append(lab)
         return picked, lost
 

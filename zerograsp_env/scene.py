@@ -53,6 +53,12 @@ class CellLayout:
         d = np.abs(p[:2] - np.asarray(self.bin_center_m))
         return bool(np.all(d <= self.bin_inner_half_size_m) and -0.01 <= p[2] <= self.bin_wall_height_m + 0.05)
 
+    def near_pick_area(self, position_world_m: np.ndarray, margin_m: float = 0.08) -> bool:
+        """Whether a point lies over the pick area grown by ``margin_m`` (still in reach and view)."""
+        p = np.asarray(position_world_m)
+        d = np.abs(p[:2] - np.asarray(self.pick_center_m))
+        return bool(np.all(d <= np.asarray(self.pick_half_size_m) + margin_m))
+
     def on_table(self, position_world_m: np.ndarray) -> bool:
         """Whether a point lies above the table top (not fallen off)."""
         p = np.asarray(position_world_m)
