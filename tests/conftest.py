@@ -30,3 +30,32 @@ def box_dir(tmp_path_factory):
 @pytest.fixture()
 def rng():
     return np.random.default_rng(0)
+
+
+def _tiny_data_config():
+    from policy.data.generate import GenerateConfig
+    from policy.data.library import LibraryConfig
+    from policy.data.object_store import ObjectStoreConfig
+    from policy.data.scenes import SceneConfig
+
+    return GenerateConfig(
+        seed=1,
+        library=LibraryConfig(num_objects=44, families=("box", "can", "bottle", "composite")),
+        scene=SceneConfig(objects_range=(3, 4), views=1, width=320, height=240),
+        objects=ObjectStoreConfig(max_validated=24),
+        scenes_per_shard=2,
+    )
+
+
+TINY_DATA = _tiny_data_config()
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory):
+    """A generated dataset on tiny settings: 4 train scenes (2 shards), 2 val scenes."""
+    from policy.data.generate import generate
+
+    root = tmp_path_factory.mktemp("zg")
+    stats = generate(root, 4, "train", TINY_DATA, workers=1, backend="local", progress=False)
+    generate(root, 2, "val", TINY_DATA, workers=1, backend="local", progress=False)
+    return root, stats

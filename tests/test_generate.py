@@ -1,8 +1,6 @@
 """End-to-end dataset generation on tiny settings: contents, labels, resume, determinism."""
 
 import dataclasses
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,26 +16,19 @@ from zerograsp_env.camera import depth_to_points_world
 from zerograsp_env.errors import ZeroGraspError
 from zerograsp_env.grasp import Grasp, actions_from_graspnet_array
 
-TINY = GenerateConfig(
-    seed=1,
-    library=LibraryConfig(num_objects=44, families=("box", "can", "bottle", "composite")),
-    scene=SceneConfig(objects_range=(3, 4), views=1, width=320, height=240),
-    objects=ObjectStoreConfig(max_validated=24),
-    scenes_per_shard=2,
-)
+from conftest import TINY_DATA as TINY  # noqa: E402
 
 
 @pytest.fixture(scope="module")
-def dataset(tmp_path_factory):
-    root = tmp_path_factory.mktemp("zg")
-    stats = generate(root, 4, "train", TINY, workers=1, backend="local", progress=False)
-    return root, stats
+def dataset(tiny_dataset):
+    return tiny_dataset
 
 
 def test_manifest_and_shards(dataset):
     root, stats = dataset
     assert stats["scenes"] == 4 and stats["shards"] == 2
     assert sorted(p.name for p in (root / "train").glob("*.npz")) == ["shard_00000.npz", "shard_00001.npz"]
+    assert Manifest(root).shards("val")  # the val split lives beside it
     assert not list((root / "train").glob("*.tmp"))
     assert Manifest(root).data["config"] == TINY.as_dict()
 

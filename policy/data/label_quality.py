@@ -37,7 +37,6 @@ def measure_label_quality(data: str | Path, split: str, grasps: int, seed: int =
 
     from .dataset import SceneIndex
     from .library import ObjectLibrary
-    from .generate import GenerateConfig
     from .shards import Manifest
 
     manifest = Manifest(data)

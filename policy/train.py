@@ -1,0 +1,302 @@
+"""Train the ZeroGrasp network on a generated dataset.
+
+Example::
+
+    python -m policy.train --data ~/.cache/zerograsp/datasets/zg --config zerograsp --out runs/train_zerograsp
+
+Checkpoints (a plain dict: model, optimizer, config, step, elapsed time, args) are written
+atomically to ``OUT/checkpoint.pt`` every ``--checkpoint-minutes`` and at the end; ``--resume``
+continues from it. Every loss term is logged to ``OUT/log.jsonl``; validation on the val split
+(loss terms and reconstruction CD / F1@1cm / NC) every ``--val-every`` steps; ``OUT/curves.png``
+plots both. At the end the weights go to ``OUT/model.safetensors`` (copy them to
+``policy/weights/`` to ship them). Runs on a GPU unchanged when one is present.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+__all__ = ["TrainConfig", "train", "validate", "main"]
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation settings.
+
+    Attributes:
+        steps: Optimisation steps in total (resumed runs continue to this number).
+        batch_scenes: (scene, view) samples per step.
+        lr: Peak learning rate of AdamW (cosine decay after a linear warm-up).
+        warmup_steps: Linear warm-up steps.
+        weight_decay: AdamW weight decay.
+        grad_clip: Gradient norm clip.
+        checkpoint_minutes: Wall-time period of checkpoints [min].
+        val_every: Steps between validations.
+        val_scenes: Validation samples per validation.
+        log_every: Steps between log lines (terms averaged over them).
+        num_workers: DataLoader worker processes.
+        seed: Seed of the sample order and the network initialisation.
+    """
+
+    steps: int = 6000
+    batch_scenes: int = 2
+    lr: float = 1e-3
+    warmup_steps: int = 200
+    weight_decay: float = 1e-4
+    grad_clip: float = 5.0
+    checkpoint_minutes: float = 5.0
+    val_every: int = 500
+    val_scenes: int = 16
+    log_every: int = 20
+    num_workers: int = 1
+    seed: int = 0
+
+
+def _lr_at(cfg: TrainConfig, step: int) -> float:
+    if step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    t = (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps)
+    return cfg.lr * 0.5 * (1.0 + math.cos(math.pi * min(1.0, t)))
+
+
+def _save_atomic(obj, path: Path) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def _usable(item: dict) -> bool:
+    return len(item["objects"]) > 0
+
+
+@torch.no_grad()
+def validate(model, dataset, cfg_model, device, max_items: int, step: int | None = None) -> dict:
+    """Mean loss terms and reconstruction metrics over the first ``max_items`` usable samples."""
+    from policy.metrics import reconstruction_metrics
+    from policy.model import build_batch, zerograsp_loss
+
+    model.eval()
+    sums: dict[str, float] = {}
+    recon = []
+    n = 0
+    for i in range(len(dataset)):
+        if n >= max_items:
+            break
+        item = dataset[i]
+        if not _usable(item):
+            continue
+        batch = build_batch([item], cfg_model).to(device)
+        _, terms = zerograsp_loss(model(batch), batch, cfg_model, step)
+        for k, v in terms.items():
+            sums[k] = sums.get(k, 0.0) + float(v)
+        for pred, obj in zip(model.predict([item])[0], item["objects"]):
+            if len(pred["points_m"]) == 0:
+                recon.append((float("nan"), 0.0, 0.0))
+                continue
+            m = reconstruction_metrics(pred["points_m"], pred["normals"], obj["surface_points"], obj["surface_normals"])
+            recon.append((m.chamfer_mm, m.f1, m.normal_consistency))
+        n += 1
+    model.train()
+    out = {f"val_{k}": v / max(n, 1) for k, v in sums.items()}
+    if recon:
+        r = np.array(recon)
+        finite = r[np.isfinite(r[:, 0]), 0]  # objects with an empty reconstruction have no CD
+        out.update(
+            val_chamfer_mm=float(finite.mean()) if len(finite) else float("nan"),
+            val_f1=float(r[:, 1].mean()), val_nc=float(r[:, 2].mean()),
+        )
+    out["val_items"] = n
+    return out
+
+
+def plot_curves(log_path: Path, out_png: Path) -> None:
+    """Training and validation curves from ``log.jsonl``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()]
+    train_rows = [r for r in rows if r.get("kind") == "train"]
+    val_rows = [r for r in rows if r.get("kind") == "val"]
+    if not train_rows:
+        return
+    terms = [k for k in train_rows[-1] if k not in ("kind", "step", "lr", "elapsed_s", "samples")]
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.5))
+    steps = [r["step"] for r in train_rows]
+    for k in terms:
+        axes[0].plot(steps, [r.get(k, np.nan) for r in train_rows], label=k, linewidth=1)
+    axes[0].set_yscale("log")
+    axes[0].set_title("training loss terms")
+    axes[0].set_xlabel("step")
+    axes[0].legend(fontsize=6, ncol=2)
+    if val_rows:
+        vs = [r["step"] for r in val_rows]
+        axes[1].plot(vs, [r.get("val_total", np.nan) for r in val_rows], "o-", label="val total")
+        axes[1].plot(steps, [r.get("total", np.nan) for r in train_rows], alpha=0.4, label="train total")
+        axes[1].set_yscale("log")
+        axes[1].legend()
+        axes[1].set_title("total loss")
+        axes[2].plot(vs, [r.get("val_f1", np.nan) for r in val_rows], "o-", label="F1@1cm")
+        axes[2].plot(vs, [r.get("val_nc", np.nan) for r in val_rows], "o-", label="NC")
+        ax2 = axes[2].twinx()
+        ax2.plot(vs, [r.get("val_chamfer_mm", np.nan) for r in val_rows], "s--", color="k", label="CD [mm]")
+        ax2.set_ylabel("Chamfer [mm]")
+        axes[2].legend(loc="upper left")
+        axes[2].set_title("validation reconstruction")
+    for ax in axes:
+        ax.set_xlabel("step")
+    fig.tight_layout()
+    fig.savefig(out_png, dpi=100)
+    plt.close(fig)
+
+
+def train(data: str, config_name: str, out: str, cfg: TrainConfig, resume: bool = False, device: str | None = None,
+          progress: bool = True, model_overrides: dict | None = None) -> dict:
+    """Train (or resume); returns the final validation metrics and timing."""
+    from tqdm import tqdm
+
+    from policy.data.dataset import GraspSceneDataset, collate_scenes
+    from policy.model import ModelConfig, ZeroGraspNet, build_batch, get_config, zerograsp_loss
+    from policy.weights import save_weights
+    from zerograsp_env.errors import ZeroGraspError
+
+    out_dir = Path(out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ckpt_path, log_path = out_dir / "checkpoint.pt", out_dir / "log.jsonl"
+    device = device or ("cuda" if torch.cuda.is_available() else "cpu")
+    torch.manual_seed(cfg.seed)
+
+    state = None
+    if resume:
+        if not ckpt_path.is_file():
+            raise ZeroGraspError(f"--resume: no checkpoint at {ckpt_path}")
+        state = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        model_cfg = ModelConfig(**state["config"])
+    else:
+        model_cfg = get_config(config_name, **(model_overrides or {}))
+        if log_path.exists():
+            log_path.unlink()
+    model = ZeroGraspNet(model_cfg).to(device)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    step, elapsed = 0, 0.0
+    if state is not None:
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        step, elapsed = int(state["step"]), float(state["elapsed_s"])
+
+    train_set = GraspSceneDataset(data, "train", seed=cfg.seed)
+    val_set = GraspSceneDataset(data, "val", seed=cfg.seed + 1)
+    g = torch.Generator().manual_seed(cfg.seed + step)
+    loader = torch.utils.data.DataLoader(
+        train_set, batch_size=cfg.batch_scenes, shuffle=True, generator=g, collate_fn=collate_scenes,
+        num_workers=cfg.num_workers, persistent_workers=cfg.num_workers > 0, drop_last=True,
+    )
+
+    def checkpoint() -> None:
+        _save_atomic(
+            {"model": model.state_dict(), "optimizer": opt.state_dict(), "config": dataclasses.asdict(model_cfg),
+             "step": step, "elapsed_s": elapsed, "train_config": dataclasses.asdict(cfg), "data": str(data)},
+            ckpt_path,
+        )
+
+    log = log_path.open("a")
+    bar = tqdm(total=cfg.steps, initial=step, desc=f"train {config_name}", disable=not progress)
+    acc: dict[str, float] = {}
+    acc_n = 0
+    last_ckpt = time.perf_counter()
+    t_start = time.perf_counter() - elapsed
+    val = {}
+    model.train()
+    try:
+        while step < cfg.steps:
+            for items in loader:
+                if step >= cfg.steps:
+                    break
+                items = [it for it in items if _usable(it)]
+                if not items:
+                    continue
+                batch = build_batch(items, model_cfg).to(device)
+                for group in opt.param_groups:
+                    group["lr"] = _lr_at(cfg, step)
+                loss, terms = zerograsp_loss(model(batch), batch, model_cfg, step)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+                opt.step()
+                step += 1
+                elapsed = time.perf_counter() - t_start
+                for k, v in terms.items():
+                    acc[k] = acc.get(k, 0.0) + float(v.detach())
+                acc_n += 1
+                bar.update()
+                if step % cfg.log_every == 0:
+                    row = {"kind": "train", "step": step, "lr": _lr_at(cfg, step), "elapsed_s": round(elapsed, 1)}
+                    row.update({k: v / acc_n for k, v in acc.items()})
+                    log.write(json.dumps(row) + "\n")
+                    log.flush()
+                    bar.set_postfix(loss=f"{row['total']:.3f}")
+                    acc, acc_n = {}, 0
+                if step % cfg.val_every == 0 or step == cfg.steps:
+                    val = validate(model, val_set, model_cfg, device, cfg.val_scenes, step)
+                    log.write(json.dumps({"kind": "val", "step": step, "elapsed_s": round(elapsed, 1), **val}) + "\n")
+                    log.flush()
+                    plot_curves(log_path, out_dir / "curves.png")
+                if time.perf_counter() - last_ckpt > 60 * cfg.checkpoint_minutes:
+                    checkpoint()
+                    last_ckpt = time.perf_counter()
+    finally:
+        bar.close()
+        log.close()
+        checkpoint()
+    save_weights(model, out_dir / "model.safetensors", {
+        "data": str(data), "config_name": config_name, "steps": step, "wall_time_s": round(elapsed, 1),
+        "train_config": dataclasses.asdict(cfg), "val": val,
+    })
+    plot_curves(log_path, out_dir / "curves.png")
+    return {"steps": step, "wall_time_s": round(elapsed, 1), "parameters": model.num_parameters(), **val}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m policy.train", description=__doc__.split("\n")[0])
+    p.add_argument("--data", required=True, help="dataset directory (policy.data.generate --out)")
+    p.add_argument("--config", default="zerograsp", help="model preset (zerograsp, octree-unet, tiny)")
+    p.add_argument("--out", required=True, help="run directory (checkpoint, log, curves, weights)")
+    p.add_argument("--resume", action="store_true")
+    p.add_argument("--device", default=None, help="cpu / cuda (default: cuda if available)")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--quiet", action="store_true")
+    for f in dataclasses.fields(TrainConfig):
+        p.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=f.default)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    import zerograsp_env  # noqa: F401  (pinocchio before coacd)
+    from zerograsp_env.errors import ZeroGraspError
+
+    args = build_parser().parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    cfg = TrainConfig(**{f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig)})
+    try:
+        res = train(args.data, args.config, args.out, cfg, args.resume, args.device, not args.quiet)
+    except ZeroGraspError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(res, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

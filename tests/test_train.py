@@ -1,0 +1,72 @@
+"""Training CLI (checkpoints, resume, logs, curves) and the safetensors weights round trip."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from policy.model import ZeroGraspNet, get_config
+from policy.train import TrainConfig, train
+from policy.weights import load_model, load_weights, save_weights
+from zerograsp_env.errors import ZeroGraspError
+
+FAST = TrainConfig(steps=4, batch_scenes=1, val_every=2, val_scenes=1, log_every=1, num_workers=0, warmup_steps=1)
+
+
+@pytest.fixture(scope="module")
+def run(tiny_dataset, tmp_path_factory):
+    root, _ = tiny_dataset
+    out = tmp_path_factory.mktemp("run")
+    torch.set_num_threads(1)
+    res = train(str(root), "tiny", str(out), FAST, progress=False)
+    return root, out, res
+
+
+def test_training_writes_checkpoint_log_curves_and_weights(run):
+    _, out, res = run
+    assert res["steps"] == 4
+    rows = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    train_rows = [r for r in rows if r["kind"] == "train"]
+    val_rows = [r for r in rows if r["kind"] == "val"]
+    assert [r["step"] for r in train_rows] == [1, 2, 3, 4]
+    for term in ("total", "occ", "normal", "sdf", "graspness", "quality", "angle", "width", "depth", "kl"):
+        assert term in train_rows[0], term
+    assert [r["step"] for r in val_rows] == [2, 4]
+    assert {"val_total", "val_f1", "val_nc"} <= set(val_rows[-1])
+    assert (out / "curves.png").stat().st_size > 1000
+    ckpt = torch.load(out / "checkpoint.pt", weights_only=False)
+    assert ckpt["step"] == 4 and set(ckpt) >= {"model", "optimizer", "config", "step"}
+    model = load_model(out / "model.safetensors")
+    assert model.config == get_config("tiny")
+
+
+def test_resume_continues_from_the_checkpoint(run):
+    root, out, _ = run
+    res = train(str(root), "tiny", str(out), TrainConfig(**{**FAST.__dict__, "steps": 6}), resume=True, progress=False)
+    assert res["steps"] == 6
+    steps = [json.loads(line)["step"] for line in (out / "log.jsonl").read_text().splitlines() if '"train"' in line]
+    assert steps == [1, 2, 3, 4, 5, 6]
+
+
+def test_resume_without_checkpoint_fails_clearly(tiny_dataset, tmp_path):
+    root, _ = tiny_dataset
+    with pytest.raises(ZeroGraspError, match="no checkpoint"):
+        train(str(root), "tiny", str(tmp_path), FAST, resume=True, progress=False)
+
+
+def test_weights_round_trip_and_clear_mismatch_errors(tmp_path):
+    torch.manual_seed(0)
+    net = ZeroGraspNet(get_config("tiny"))
+    path = save_weights(net, tmp_path / "w.safetensors", {"note": "test"})
+    loaded = load_model(path)
+    for (k, a), (k2, b) in zip(net.state_dict().items(), loaded.state_dict().items()):
+        assert k == k2 and torch.equal(a, b)
+    other = ZeroGraspNet(get_config("tiny", z_dim=6))
+    with pytest.raises(ZeroGraspError, match=r"w\.safetensors.*shape mismatch"):
+        load_weights(other, path)
+    with pytest.raises(ZeroGraspError, match="missing.safetensors"):
+        load_model(tmp_path / "missing.safetensors")
+    (tmp_path / "junk.safetensors").write_bytes(b"not a safetensors file")
+    with pytest.raises(ZeroGraspError, match="junk.safetensors"):
+        load_model(tmp_path / "junk.safetensors")
