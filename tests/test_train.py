@@ -70,3 +70,14 @@ def test_weights_round_trip_and_clear_mismatch_errors(tmp_path):
     (tmp_path / "junk.safetensors").write_bytes(b"not a safetensors file")
     with pytest.raises(ZeroGraspError, match="junk.safetensors"):
         load_model(tmp_path / "junk.safetensors")
+
+
+def test_reconstruction_evaluation_reports_both_methods(run):
+    from policy.evaluate_reconstruction import evaluate_reconstruction
+
+    root, out, _ = run
+    res = evaluate_reconstruction(str(root), "val", str(out / "model.safetensors"), progress=False)
+    obs = res["observed_points_only"]
+    assert obs["objects"] > 0 and 0 <= obs["f1"] <= 100 and obs["chamfer_mm"] > 0
+    assert res["zerograsp"]["objects"] == obs["objects"]
+    assert set(res["per_family"]) <= {"box", "can", "bottle", "composite"}
