@@ -100,8 +100,33 @@ def run_benchmark(repeats: int = 20, attempts: int = 6, seed: int = 0) -> dict:
     out["attempt_sim_s"] = float(np.median(sims)) if sims else None
     out["attempt_planning_s"] = float(np.median(plans)) if plans else None
     out["attempts_measured"] = len(walls)
+    out.update(_network_inference(obs, repeats=max(3, repeats // 4)))
     env.close()
     return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in out.items()}
+
+
+def _network_inference(obs: dict, repeats: int) -> dict:
+    """Median time of the ZeroGrasp network on one observation (shipped weights if present)."""
+    import torch
+
+    from policy.model import ZeroGraspNet, get_config
+    from policy.observation import scene_from_observation
+    from policy.weights import DEFAULT_WEIGHTS, load_model
+
+    trained = DEFAULT_WEIGHTS.is_file()
+    model = load_model() if trained else ZeroGraspNet(get_config("zerograsp")).eval()
+    scene = scene_from_observation(obs)
+    if not scene["objects"]:
+        return {"network_inference_s": None}
+    with torch.no_grad():
+        model.predict([scene])  # warm-up
+        t = _median_time(lambda: model.predict([scene]), repeats)
+    return {
+        "network_inference_s": t,
+        "network_objects": len(scene["objects"]),
+        "network_weights": "shipped" if trained else "untrained (no shipped weights yet)",
+        "torch_threads": torch.get_num_threads(),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -123,9 +148,12 @@ def main(argv: list[str] | None = None) -> int:
         "attempt_wall_s": "grasp attempt, wall time [s]",
         "attempt_sim_s": "grasp attempt, simulated time [s]",
         "attempt_planning_s": "grasp attempt, planning share [s]",
+        "network_inference_s": "ZeroGrasp network, one scene [s]",
     }
     for key, label in labels.items():
-        print(f"{label:<52} {res[key]}")
+        print(f"{label:<52} {res.get(key)}")
+    if res.get("network_inference_s") is not None:
+        print(f"  ({res['network_objects']} objects, {res['network_weights']}, {res['torch_threads']} torch threads)")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(res, indent=2))

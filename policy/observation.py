@@ -1,0 +1,44 @@
+"""Turn an env observation into the network's per-object input (what a real robot has).
+
+Uses only the RGB-D image, the intrinsics and the instance masks; points are in the CAMERA
+frame (OpenCV axes, metres), as the network expects.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from zerograsp_env.camera import depth_to_points_camera
+
+__all__ = ["scene_from_observation"]
+
+
+def scene_from_observation(obs: dict, max_points: int = 2048, min_pixels: int = 50, seed: int = 0) -> dict:
+    """The scene dict of :func:`policy.model.build_batch` from a ``ZeroGraspPick-v0`` observation.
+
+    Args:
+        obs: Observation (``rgb``, ``depth``, ``segmentation``, ``intrinsics``).
+        max_points: Each object's observed points are subsampled to at most this many.
+        min_pixels: Objects with fewer valid mask pixels are skipped.
+        seed: Seed of the subsampling.
+
+    Returns:
+        ``{"depth", "segmentation", "intrinsics", "objects": [{"label", "partial_points" (P, 3),
+        "partial_colors" (P, 3) in [0, 1]}, ...]}``.
+    """
+    depth = np.asarray(obs["depth"], dtype=np.float32)
+    seg = np.asarray(obs["segmentation"])
+    K = np.asarray(obs["intrinsics"], dtype=np.float64)
+    rng = np.random.default_rng(seed)
+    objects = []
+    for label in np.unique(seg[seg > 0]):
+        mask = (seg == label) & (depth > 0)
+        if mask.sum() < min_pixels:
+            continue
+        pts = depth_to_points_camera(depth, K, mask)
+        cols = np.asarray(obs["rgb"])[mask].astype(np.float32) / 255.0
+        if len(pts) > max_points:
+            sel = np.sort(rng.choice(len(pts), max_points, replace=False))
+            pts, cols = pts[sel], cols[sel]
+        objects.append({"label": int(label), "partial_points": pts.astype(np.float32), "partial_colors": cols})
+    return {"depth": depth, "segmentation": seg, "intrinsics": K, "objects": objects}

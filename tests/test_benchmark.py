@@ -1,0 +1,15 @@
+"""The benchmark script runs and reports every figure (the figures themselves are not asserted)."""
+
+from zerograsp_env.benchmark import run_benchmark
+
+KEYS = {
+    "render_rgb_fps", "render_depth_fps", "render_segmentation_fps", "physics_steps_per_s",
+    "ik_solve_ms", "joint_trajectory_ms", "cartesian_line_10cm_ms", "attempt_wall_s", "network_inference_s",
+}
+
+
+def test_benchmark_reports_all_figures():
+    res = run_benchmark(repeats=2, attempts=1)
+    assert KEYS <= set(res)
+    assert res["attempts_measured"] == 1
+    assert all(res[k] is not None and res[k] > 0 for k in KEYS)
