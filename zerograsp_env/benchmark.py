@@ -85,6 +85,7 @@ def run_benchmark(repeats: int = 20, attempts: int = 6, seed: int = 0) -> dict:
     policy = OraclePolicy(u.privileged_objects)
     walls, sims, plans = [], [], []
     obs, _ = env.reset(seed=seed)
+    first_obs = obs  # all 4 objects visible: the network is timed on this one
     policy.reset(seed)
     for _ in range(attempts):
         grasp = policy.act(obs).grasp
@@ -100,7 +101,7 @@ def run_benchmark(repeats: int = 20, attempts: int = 6, seed: int = 0) -> dict:
     out["attempt_sim_s"] = float(np.median(sims)) if sims else None
     out["attempt_planning_s"] = float(np.median(plans)) if plans else None
     out["attempts_measured"] = len(walls)
-    out.update(_network_inference(obs, repeats=max(3, repeats // 4)))
+    out.update(_network_inference(first_obs, repeats=max(3, repeats // 4)))
     env.close()
     return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in out.items()}
 
