@@ -109,7 +109,7 @@ class OraclePolicy:
         q_seed = np.asarray(obs["robot_qpos"])[:7]
         chosen = None
         for g in candidates[: cfg.max_ik_checks]:
-            if self.planner.plan_approach(q_seed, g, self._rng) is not None:
+            if self.planner.plan_approach(q_seed, g) is not None:
                 chosen = g
                 break
             rejected.append((g, "ik_unreachable"))

@@ -30,7 +30,7 @@ def test_grasped_object_survives_shaking(box_sim, ik):
     ex = GraspExecutor(ik)
     ex._sim, ex._res = sim, ExecutionResult()  # drive the executor stage by stage
     grasp = Grasp(np.array([0.5, 0.0, 0.025]), TOP_DOWN, 0.06)
-    plan = ex.plan_approach(sim.arm_qpos_rad, grasp, np.random.default_rng(0))
+    plan = ex.plan_approach(sim.arm_qpos_rad, grasp)
     assert plan is not None
     sim.set_finger_target(0.035)
     for traj in plan:
@@ -54,7 +54,7 @@ def test_grasped_object_survives_shaking(box_sim, ik):
 def test_approach_into_the_table_is_a_collision(box_sim, ik):
     sim = box_sim
     grasp = Grasp(np.array([0.45, -0.15, -0.03]), TOP_DOWN, 0.04)  # 3 cm below the table top
-    res = GraspExecutor(ik).execute(sim, grasp, np.random.default_rng(0))
+    res = GraspExecutor(ik).execute(sim, grasp)
     assert res.reason == "collision"
     assert np.linalg.norm(sim.object_position(0)[:2] - [0.5, 0.0]) < 0.01  # box untouched
 
@@ -62,6 +62,6 @@ def test_approach_into_the_table_is_a_collision(box_sim, ik):
 def test_unreachable_grasp_does_not_move_the_robot(box_sim, ik):
     sim = box_sim
     q0 = sim.arm_qpos_rad
-    res = GraspExecutor(ik).execute(sim, Grasp(np.array([1.5, 0.0, 0.2]), TOP_DOWN, 0.04), np.random.default_rng(0))
+    res = GraspExecutor(ik).execute(sim, Grasp(np.array([1.5, 0.0, 0.2]), TOP_DOWN, 0.04))
     assert res.reason == "ik_unreachable" and res.sim_steps == 0
     np.testing.assert_array_equal(sim.arm_qpos_rad, q0)

@@ -143,7 +143,7 @@ def test_physics_blow_up_is_reported_not_propagated(cube_env, monkeypatch):
     obs, _ = cube_env.reset(seed=0)
     executor = cube_env.unwrapped.executor
 
-    def exploding(sim, grasp, rng):
+    def exploding(sim, grasp):
         sim.data.qvel[:] = np.nan
         sim.check_state()
 

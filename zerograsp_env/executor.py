@@ -88,7 +88,6 @@ class ExecutionResult:
         held_after_close: Object indices held by both pads right after closing.
         times_s: (T,) simulation times of the recorded states [s].
         qpos: (T, nq) recorded full ``qpos`` (robot and objects) for replay.
-        ik_time_s: Wall time of IK solves [s].
         planning_time_s: Wall time of trajectory planning, IK included [s].
         sim_steps: Physics steps taken.
         wall_time_s: Wall time of the whole attempt, set by the env [s].
@@ -99,7 +98,6 @@ class ExecutionResult:
     held_after_close: list[int] = field(default_factory=list)
     times_s: list[float] = field(default_factory=list)
     qpos: list[np.ndarray] = field(default_factory=list)
-    ik_time_s: float = 0.0
     planning_time_s: float = 0.0
     sim_steps: int = 0
     wall_time_s: float = 0.0
@@ -119,10 +117,12 @@ class GraspExecutor:
         self._q_bin: dict[tuple, np.ndarray] = {}
 
     # ----------------------------------------------------------------- public
-    def execute(
-        self, sim: CellSimulation, grasp: Grasp, rng: np.random.Generator
-    ) -> ExecutionResult:
-        """Run the full pick sequence for ``grasp``; raises PhysicsError if physics diverges."""
+    def execute(self, sim: CellSimulation, grasp: Grasp) -> ExecutionResult:
+        """Run the full pick sequence for ``grasp``; raises PhysicsError if physics diverges.
+
+        Deterministic: IK restarts draw from a fixed stream, so the same state and grasp give
+        the same motion.
+        """
         cfg = self.config
         res = ExecutionResult()
         self._sim, self._res = sim, res
@@ -131,7 +131,7 @@ class GraspExecutor:
 
         # ---- plan everything up to the grasp before moving
         t0 = time.perf_counter()
-        plan = self.plan_approach(q_now, grasp, rng, dt_s=dt)
+        plan = self.plan_approach(q_now, grasp, dt_s=dt)
         res.planning_time_s += time.perf_counter() - t0
         if plan is None:
             res.reason = "ik_unreachable"
@@ -179,7 +179,7 @@ class GraspExecutor:
             return res
 
         # ---- carry to the bin, release, home
-        q_bin = self._bin_configuration(sim, rng)
+        q_bin = self._bin_configuration(sim)
         if q_bin is None:
             res.reason = "ik_unreachable"
             self._open_and_home()
@@ -190,7 +190,7 @@ class GraspExecutor:
         return res
 
     def plan_approach(
-        self, q_start_rad: np.ndarray, grasp: Grasp, rng: np.random.Generator, dt_s: float = 0.002
+        self, q_start_rad: np.ndarray, grasp: Grasp, dt_s: float = 0.002
     ) -> tuple[JointTrajectory, JointTrajectory] | None:
         """Plan the motion to the pre-grasp and the straight approach, or None if unreachable.
 
@@ -200,8 +200,6 @@ class GraspExecutor:
         Args:
             q_start_rad: (7,) current arm configuration [rad].
             grasp: The grasp (world = robot base frame).
-            rng: Unused (kept for API stability); IK restarts use a fixed stream so that a
-                policy's reachability check and the execution agree.
             dt_s: Sample period of the trajectories [s].
 
         Returns:
@@ -302,12 +300,12 @@ class GraspExecutor:
         self._go_home()
 
     def _retreat_and_home(self) -> None:
-        """After a collision: back off along the approach, open, go home."""
+        """After a collision: stop where the arm is, open, move 8 cm up, go home."""
         sim = self._sim
         sim.set_arm_target(sim.arm_qpos_rad)
         self._open_and_home()
 
-    def _bin_configuration(self, sim: CellSimulation, rng: np.random.Generator) -> np.ndarray | None:
+    def _bin_configuration(self, sim: CellSimulation) -> np.ndarray | None:
         """Arm configuration with the TCP above the bin centre, pointing down."""
         layout = sim.layout
         key = (layout.bin_center_m, layout.bin_wall_height_m)

@@ -207,7 +207,7 @@ class ZeroGraspPickEnv(gym.Env):
             grasp = Grasp.from_action(action)
             state = self.sim.get_state()
             try:
-                result = self.executor.execute(self.sim, grasp, self.np_random)
+                result = self.executor.execute(self.sim, grasp)
                 reason = result.reason
             except PhysicsError:
                 self.sim.set_state(state)

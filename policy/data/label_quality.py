@@ -69,11 +69,11 @@ def measure_label_quality(data: str | Path, split: str, grasps: int, seed: int =
                 sim.remove_object(j)
         sim.step(100)
         grasp = Grasp.from_action(actions_from_graspnet_array(row[None])[0])
-        if executor.plan_approach(sim.arm_qpos_rad, grasp, rng) is None:
+        if executor.plan_approach(sim.arm_qpos_rad, grasp) is None:
             unreachable += 1
             continue
         try:
-            res = executor.execute(sim, grasp, rng)
+            res = executor.execute(sim, grasp)
             reason = res.reason
         except PhysicsError:
             reason = "physics_error"
