@@ -18,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 __all__ = ["HandGeometry", "CollisionResult", "check_grasps"]
 
@@ -93,7 +94,6 @@ def check_grasps(
     table_clearance_m: float = 0.003,
     max_points_in_collision: int = 0,
     min_points_between_fingers: int = 10,
-    chunk: int = 64,
 ) -> CollisionResult:
     """Check G grasps against N points (and optionally the table plane z = table_height_m).
 
@@ -108,7 +108,6 @@ def check_grasps(
         table_clearance_m: Box corners must stay this far above the plane [m].
         max_points_in_collision: Tolerated points inside the hand (noise).
         min_points_between_fingers: Fewer points in the closing region = empty grasp.
-        chunk: Grasps processed at once (memory bound: chunk x N x 3 floats).
     """
     P = np.asarray(positions_world_m, dtype=float).reshape(-1, 3)
     R = np.asarray(rotations_world, dtype=float).reshape(-1, 3, 3)
@@ -116,38 +115,51 @@ def check_grasps(
     pts = np.asarray(points_world_m, dtype=float).reshape(-1, 3)
     if len(R) != len(P):
         raise ValueError(f"rotations: expected ({len(P)}, 3, 3), found {np.shape(rotations_world)}")
+    collided_sets: dict[int, set[int]] = {}
     G = len(P)
     n_coll = np.zeros(G, dtype=np.int64)
     n_between = np.zeros(G, dtype=np.int64)
     below = np.zeros(G, dtype=bool)
     if G == 0:
         return CollisionResult(below.copy(), n_coll, n_between, below.copy())
-    boxes = np.stack([hand.boxes(w) for w in W])  # (G, 4, 2, 3)
-    # Only points within reach of the hand matter: crop once by a bounding sphere.
-    reach = float(np.max(np.linalg.norm(boxes.reshape(G, -1, 3), axis=-1)))
-    for s in range(0, G, chunk):
-        e = min(G, s + chunk)
-        d = pts[None, :, :] - P[s:e, None, :]  # (g, N, 3)
-        near = np.any(np.sum(d * d, axis=-1) <= reach * reach, axis=0)
-        local = np.einsum("gji,gnj->gni", R[s:e], d[:, near])  # (g, n, 3) in the gripper frame
-        b = boxes[s:e]  # (g, 4, 2, 3)
-        inside = np.all(
-            (local[:, None] >= b[:, :, None, 0]) & (local[:, None] <= b[:, :, None, 1]), axis=-1
-        )  # (g, 4, n)
-        n_coll[s:e] = np.any(inside, axis=1).sum(axis=1)
-        f = b[:, 0]  # left finger box: its x and z extents bound the closing region
-        between = (
-            (local[..., 0] >= f[:, None, 0, 0]) & (local[..., 0] <= f[:, None, 1, 0])
-            & (np.abs(local[..., 1]) < W[s:e, None] / 2)
-            & (np.abs(local[..., 2]) <= f[:, None, 1, 2])
-        )
-        n_between[s:e] = between.sum(axis=1)
+    boxes = np.stack([hand.boxes(w) for w in W])  # (G, 4, 2, 3) [min, max] in the gripper frame
+    region = boxes[:, 0].copy()  # closing region: the finger box moved between the fingers
+    region[:, 0, 1], region[:, 1, 1] = -W / 2, W / 2
+    all_boxes = np.concatenate([boxes, region[:, None]], axis=1)  # (G, 5, 2, 3)
+    if len(pts):
+        # Candidate points per box from a KD-tree ball around the box centre, then the exact
+        # box test on those few points only: O(G log N) instead of O(G N).
+        tree = cKDTree(pts)
+        centers_local = all_boxes.mean(axis=2)  # (G, 5, 3)
+        radii = 0.5 * np.linalg.norm(all_boxes[:, :, 1] - all_boxes[:, :, 0], axis=-1)  # (G, 5)
+        centers_world = np.einsum("gij,gbj->gbi", R, centers_local) + P[:, None, :]
+        for b in range(5):
+            balls = tree.query_ball_point(centers_world[:, b], radii[:, b] + 1e-9)
+            for g, idx in enumerate(balls):
+                if not idx:
+                    continue
+                q = (pts[idx] - P[g]) @ R[g]  # (k, 3) in the gripper frame
+                lo, hi = all_boxes[g, b]
+                inside = np.all((q >= lo) & (q <= hi), axis=1)
+                if b < 4:
+                    if inside.any():
+                        _mark(collided_sets, g, np.asarray(idx)[inside])
+                else:
+                    # strictly between the pads along the closing axis
+                    n_between[g] = int((inside & (np.abs(q[:, 1]) < W[g] / 2)).sum())
+        for g, hit in collided_sets.items():
+            n_coll[g] = len(hit)
     if table_height_m is not None:
         corners = _box_corners(boxes)  # (G, 32, 3) in the gripper frame
         z = np.einsum("gk,gck->gc", R[:, 2, :], corners) + P[:, None, 2]
         below = np.min(z, axis=1) < table_height_m + table_clearance_m
     collides = (n_coll > max_points_in_collision) | below
     return CollisionResult(collides, n_coll, n_between, n_between < min_points_between_fingers)
+
+
+def _mark(sets: dict[int, set[int]], g: int, idx: np.ndarray) -> None:
+    """Add point indices to grasp ``g``'s set (a point inside two boxes counts once)."""
+    sets.setdefault(g, set()).update(idx.tolist())
 
 
 def _box_corners(boxes: np.ndarray) -> np.ndarray:

@@ -47,7 +47,7 @@ def test_many_grasps_match_one_by_one():
     P = rng.uniform([0.45, -0.05, 0.02], [0.55, 0.05, 0.08], (70, 3))
     R = np.repeat(TOP_DOWN[None], 70, axis=0)
     W = rng.uniform(0.02, 0.08, 70)
-    batch = check_grasps(P, R, W, pts, chunk=16)
+    batch = check_grasps(P, R, W, pts)
     for i in range(0, 70, 7):
         one = check_grasps(P[i : i + 1], R[i : i + 1], W[i : i + 1], pts)
         assert one.points_in_collision[0] == batch.points_in_collision[i]

@@ -156,7 +156,9 @@ def scene_grasp_labels(
         index in the last column.
     """
     n = len(objects)
-    world_pts = [objects[k]["points_m"] @ poses[k][:3, :3].T + poses[k][:3, 3] for k in range(n)]
+    # Obstacles for the collision test: every 4th surface point (~3 mm apart on a 10 cm
+    # object, well below the 10 mm finger thickness) keeps the test 4x cheaper.
+    world_pts = [objects[k]["points_m"][::4] @ poses[k][:3, :3].T + poses[k][:3, 3] for k in range(n)]
     valid_index, point_labels, rows = [], [], []
     for k in range(n):
         gs = _grasp_set(objects[k])
