@@ -27,6 +27,14 @@ def box_dir(tmp_path_factory):
     return d
 
 
+@pytest.fixture(scope="module")
+def private_cache(tmp_path_factory):
+    """A CoACD / asset cache for one test module, outside the user's cache."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("ZEROGRASP_CACHE", str(tmp_path_factory.mktemp("zerograsp_cache")))
+        yield
+
+
 @pytest.fixture()
 def rng():
     return np.random.default_rng(0)

@@ -20,15 +20,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
-def module_cache(tmp_path_factory):
-    """A CoACD cache for the built-ins these tests start from, outside the user's cache."""
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("ZEROGRASP_CACHE", str(tmp_path_factory.mktemp("zerograsp_cache")))
-        yield
-
-
-@pytest.fixture(scope="module")
-def builtins(module_cache) -> dict[str, ObjectAsset]:
+def builtins(private_cache) -> dict[str, ObjectAsset]:
     return {name: builtin_object_asset(name) for name in ("u_block", "l_block")}
 
 

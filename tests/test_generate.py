@@ -6,10 +6,7 @@ import numpy as np
 import pytest
 
 from policy.data.dataset import GraspSceneDataset, SceneIndex
-from policy.data.generate import GenerateConfig, generate
-from policy.data.library import LibraryConfig
-from policy.data.object_store import ObjectStoreConfig
-from policy.data.scenes import SceneConfig
+from policy.data.generate import generate
 from policy.data.shards import Manifest, read_npz
 from policy.gripper_collision import check_grasps
 from zerograsp_env.camera import depth_to_points_world

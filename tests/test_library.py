@@ -7,7 +7,6 @@ uses the default).
 
 import collections
 import json
-import os
 
 import numpy as np
 import pytest
@@ -19,15 +18,7 @@ from zerograsp_env.errors import ZeroGraspError
 from zerograsp_env.objects import ObjectLoadConfig, find_mesh_files, load_object_asset
 
 
-@pytest.fixture(scope="module", autouse=True)
-def cold_cache(tmp_path_factory):
-    old = os.environ.get("ZEROGRASP_CACHE")
-    os.environ["ZEROGRASP_CACHE"] = str(tmp_path_factory.mktemp("zerograsp_cache"))
-    yield
-    if old is None:
-        os.environ.pop("ZEROGRASP_CACHE", None)
-    else:
-        os.environ["ZEROGRASP_CACHE"] = old
+pytestmark = pytest.mark.usefixtures("private_cache")
 
 
 @pytest.fixture(scope="module")

@@ -2,7 +2,6 @@
 
 import gzip
 import json
-import os
 
 import numpy as np
 import pytest
@@ -15,15 +14,7 @@ from zerograsp_env.objects import ObjectLoadConfig
 UID_TALL, UID_CAN, UID_FIN, UID_BROKEN, UID_FLAT = "a" * 32, "b" * 32, "c" * 32, "d" * 32, "e" * 32
 
 
-@pytest.fixture(scope="module", autouse=True)
-def private_cache(tmp_path_factory):
-    old = os.environ.get("ZEROGRASP_CACHE")
-    os.environ["ZEROGRASP_CACHE"] = str(tmp_path_factory.mktemp("zerograsp_cache"))
-    yield
-    if old is None:
-        os.environ.pop("ZEROGRASP_CACHE", None)
-    else:
-        os.environ["ZEROGRASP_CACHE"] = old
+pytestmark = pytest.mark.usefixtures("private_cache")
 
 
 def _box_with_fin() -> trimesh.Trimesh:

@@ -40,20 +40,12 @@ PANDA_OPENING_M = 0.08
 
 
 @pytest.fixture(scope="module")
-def module_cache(tmp_path_factory):
-    """A CoACD cache shared by this module's slow loads, outside the user's cache."""
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("ZEROGRASP_CACHE", str(tmp_path_factory.mktemp("zerograsp_cache")))
-        yield
-
-
-@pytest.fixture(scope="module")
-def builtins(module_cache) -> dict[str, ObjectAsset]:
+def builtins(private_cache) -> dict[str, ObjectAsset]:
     return {a.name: a for a in builtin_object_assets()}
 
 
 @pytest.fixture(scope="module")
-def metric_assets(module_cache) -> dict[str, ObjectAsset]:
+def metric_assets(private_cache) -> dict[str, ObjectAsset]:
     return {p.stem: load_object_asset(p) for p in find_mesh_files(METRIC_DIR)}
 
 
