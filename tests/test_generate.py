@@ -147,3 +147,13 @@ def test_ray_backend_gives_the_same_data(dataset, tmp_path):
     a, b = read_npz(root / "train" / "shard_00000.npz"), read_npz(tmp_path / "train" / "shard_00000.npz")
     for k in a:
         np.testing.assert_array_equal(a[k], b[k])
+
+
+def test_label_quality_check_executes_stored_grasps(dataset):
+    from policy.data.label_quality import measure_label_quality
+
+    root, _ = dataset
+    res = measure_label_quality(root, "train", grasps=3, seed=0, progress=False)
+    assert res["executed"] == 3
+    assert sum(res["outcomes"].values()) == 3 and 0.0 <= res["success_rate"] <= 1.0
+    assert 0.0 < res["reachable_fraction"] <= 1.0
