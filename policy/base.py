@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable, Protocol
+from typing import Any, Protocol
 
 from zerograsp_env.errors import ZeroGraspError
 from zerograsp_env.grasp import Grasp
 
-__all__ = ["PolicyOutput", "Policy", "register_policy", "make_policy", "policy_names"]
+__all__ = ["Policy", "PolicyOutput", "make_policy", "policy_names", "register_policy"]
 
 
 @dataclass
@@ -21,6 +22,10 @@ class PolicyOutput:
         rejected: Grasps rejected, with the reason (for display): ``[(grasp, reason), ...]``.
         points_world_m: (N, 3) point cloud the policy reasoned on, if any (for display).
         debug: Free-form extras (timings, per-stage counts).
+        masks: (H, W) int instance labels the policy used, if any (for display).
+        reconstructions: Per object ``{"label", "points_world_m" (M, 3), ...}`` the policy
+            reconstructed, if any (for display).
+        refined: Grasps after a refinement stage, if any (for display).
     """
 
     grasp: Grasp | None
@@ -28,6 +33,9 @@ class PolicyOutput:
     rejected: list[tuple[Grasp, str]] = field(default_factory=list)
     points_world_m: Any = None
     debug: dict = field(default_factory=dict)
+    masks: Any = None
+    reconstructions: list = field(default_factory=list)
+    refined: list[Grasp] = field(default_factory=list)
 
 
 class Policy(Protocol):
@@ -40,6 +48,7 @@ class Policy(Protocol):
 
     def act(self, obs: dict) -> PolicyOutput:
         """Choose a grasp from an observation of ``ZeroGraspPick-v0``."""
+
 
 
 _REGISTRY: dict[str, Callable[..., Policy]] = {}
@@ -69,7 +78,7 @@ def make_policy(name: str, env) -> Policy:
 
 
 def _load_builtin() -> None:
-    from . import geometric, oracle  # noqa: F401  (registration side effects)
+    from . import geometric, oracle, zerograsp  # noqa: F401  (registration side effects)
 
 
 def fallback_grasp(obs: dict) -> Grasp | None:

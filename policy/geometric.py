@@ -53,13 +53,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from zerograsp_env.executor import ExecutionConfig
 from zerograsp_env.grasp import MAX_WIDTH_M, Grasp
-from zerograsp_env.ik import IKConfig, PandaIK
-from zerograsp_env.trajectory import CartesianPathError, plan_cartesian_line
 
 from .base import PolicyOutput, register_policy
 from .gripper_collision import HandGeometry, check_grasps
+from .reachability import ReachabilityChecker
 
 __all__ = ["GeometricConfig", "GeometricPolicy"]
 
@@ -316,8 +314,7 @@ class GeometricPolicy:
 
     def __init__(self, config: GeometricConfig = GeometricConfig(), seed: int = 0):
         self.config = config
-        self.ik = PandaIK(IKConfig(num_seeds=0))
-        self._exec = ExecutionConfig()  # the executor's motion parameters (not simulator state)
+        self._reach = ReachabilityChecker(line_check_dt_s=config.line_check_dt_s)
         self._seed = int(seed)
         self.reset(seed)
 
@@ -373,7 +370,7 @@ class GeometricPolicy:
         # ---- geometry
         T_cam_world = np.linalg.inv(cam_to_world)
         P = _organised_points(depth, K, cam_to_world)
-        step = max(1, int(round(depth.shape[1] / 320)))
+        step = max(1, round(depth.shape[1] / 320))
         normals = np.full(P.shape, np.nan)
         rows, cols = np.nonzero(seg > 0)
         if len(rows):  # normals are only needed on objects: their bounding box
@@ -427,7 +424,7 @@ class GeometricPolicy:
         for g, lab in survivors[: cfg.max_ik_checks]:
             full = n_full < cfg.max_line_checks
             n_full += full
-            ok_g = self._reachable(g, q_now, full)
+            ok_g = self._reach.reachable(g, q_now, full)
             if ok_g is None:
                 if len(rejected["ik_unreachable"]) < cfg.num_rejected_out:
                     rejected["ik_unreachable"].append(g)
@@ -771,7 +768,7 @@ class GeometricPolicy:
         order = np.argsort(-allc["score"], kind="stable")[: cfg.max_collision_checks]
         pos, R, width = allc["pos"][order], allc["R"][order], allc["width"][order]
         score, label = allc["score"][order], allc["label"][order]
-        opening = np.minimum(width + self._exec.open_margin_m, cfg.max_width_m)
+        opening = np.minimum(width + self._reach.execution.open_margin_m, cfg.max_width_m)
 
         # Depth-map free-space test of the finger volumes.
         tip = _HAND.pad_half_length_m
@@ -824,54 +821,6 @@ class GeometricPolicy:
             else:
                 out.append((g, int(label[i])))
         return out
-
-    # --------------------------------------------------------------------- IK
-    def _reachable(self, g: Grasp, q_now: np.ndarray, full: bool) -> Grasp | None:
-        """The grasp (or its 180-deg twin about the approach) if the executor can plan it.
-
-        Mirrors :class:`zerograsp_env.executor.GraspExecutor`: IK of the pre-grasp seeded with
-        the current configuration, then the straight approach line and the vertical lift. With
-        ``full`` the lines are planned with the executor's planner (sampled at
-        ``line_check_dt_s`` instead of the physics step, for speed), else only their middle and
-        end poses are solved locally.
-        """
-        cfg, ex = self.config, self._exec
-        twin = Grasp(g.position_world_m, g.rotation_world @ np.diag([1.0, -1.0, -1.0]), g.width_m, g.score)
-        opts = []
-        for h in (g, twin):
-            T = h.tcp_pose_matrix()
-            T_pre = T.copy()
-            T_pre[:3, 3] -= ex.pregrasp_distance_m * h.approach_world
-            pre = self.ik.solve(T_pre, q_seed_rad=q_now, num_seeds=0)
-            if pre.success:
-                opts.append((float(np.linalg.norm(pre.q_rad - q_now)), h, T, pre.q_rad))
-        for _, h, T, q_pre in sorted(opts, key=lambda o: o[0]):
-            T_lift = T.copy()
-            T_lift[2, 3] += ex.lift_height_m
-            if full:
-                try:
-                    line = plan_cartesian_line(self.ik, q_pre, T, dt_s=cfg.line_check_dt_s,
-                                               max_speed_m_s=ex.approach_speed_m_s, joint_limits=ex.joint_limits)
-                    plan_cartesian_line(self.ik, line.positions_rad[-1], T_lift, dt_s=cfg.line_check_dt_s,
-                                        max_speed_m_s=ex.lift_speed_m_s, joint_limits=ex.joint_limits)
-                except CartesianPathError:
-                    continue
-                return h
-            q = q_pre
-            ok = True
-            for frac in (0.5, 1.0):
-                Tk = T.copy()
-                Tk[:3, 3] -= (1.0 - frac) * ex.pregrasp_distance_m * h.approach_world
-                r = self.ik.solve_local(Tk, q)
-                ok, q = ok and r.success, r.q_rad
-            for frac in (0.5, 1.0):
-                Tk = T.copy()
-                Tk[2, 3] += frac * ex.lift_height_m
-                r = self.ik.solve_local(Tk, q)
-                ok, q = ok and r.success, r.q_rad
-            if ok:
-                return h
-        return None
 
     def _fallback(self, objects, view: _View) -> tuple[Grasp, int | None]:
         """Top-down grasp at the centroid of the largest mask, fully open.

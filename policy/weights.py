@@ -20,7 +20,7 @@ from zerograsp_env.errors import ZeroGraspError
 
 from .model import ModelConfig, ZeroGraspNet
 
-__all__ = ["DEFAULT_WEIGHTS", "save_weights", "load_weights", "load_model"]
+__all__ = ["DEFAULT_WEIGHTS", "export_checkpoint", "load_model", "load_weights", "save_weights"]
 
 #: The weights the policy loads by default.
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "zerograsp.safetensors"
@@ -92,3 +92,40 @@ def load_weights(model: ZeroGraspNet, path: str | Path, tensors: dict | None = N
         raise ZeroGraspError(f"weights file {str(path)!r} does not match the network: " + "; ".join(parts))
     model.load_state_dict(tensors, strict=True)
     return model
+
+
+def export_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
+    """Write the weights of a training checkpoint (``policy.train``'s ``checkpoint.pt``) to a
+    safetensors file, with the step, wall time and data folder as provenance."""
+    checkpoint = Path(checkpoint)
+    if not checkpoint.is_file():
+        raise ZeroGraspError(f"checkpoint {str(checkpoint)!r} does not exist")
+    state = torch.load(checkpoint, map_location="cpu", weights_only=False)
+    model = ZeroGraspNet(ModelConfig(**state["config"]))
+    model.load_state_dict(state["model"])
+    return save_weights(model, out, {
+        "checkpoint": str(checkpoint), "steps": int(state["step"]), "wall_time_s": round(float(state["elapsed_s"]), 1),
+        "data": state.get("data"), "train_config": state.get("train_config"),
+    })
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m policy.weights --checkpoint RUN/checkpoint.pt --out FILE.safetensors``."""
+    import argparse
+    import sys
+
+    p = argparse.ArgumentParser(prog="python -m policy.weights", description="Export a training checkpoint to safetensors.")
+    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--out", required=True)
+    args = p.parse_args(argv)
+    try:
+        path = export_checkpoint(args.checkpoint, args.out)
+    except ZeroGraspError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -64,6 +64,9 @@ def recorded(tmp_path_factory):
         grasp=chosen,
         candidates=[chosen, Grasp(p + [0.01, 0.0, 0.0], TOP_DOWN, 0.06, score=0.3)],
         rejected=[(Grasp(p + [0.0, 0.02, 0.0], TOP_DOWN, 0.05), "collision")],
+        masks=np.asarray(obs["segmentation"]),
+        reconstructions=[{"label": 1, "points_world_m": p + 0.01 * np.random.default_rng(0).normal(size=(50, 3))}],
+        refined=[Grasp(p + [0.0, 0.0, 0.005], TOP_DOWN, 0.065, score=0.8)],
     )
     path = tmp_path_factory.mktemp("rec") / "t.rrd"
     rec = TrialRecorder(path)
@@ -91,7 +94,8 @@ def test_rrd_contains_expected_entities(recorded):
     out = res.stdout
     for entity in (
         "/world/camera/rgb", "/world/camera/depth", "/world/camera/segmentation", "/world/points",
-        "/world/grasps/chosen", "/world/grasps/candidates", "/world/grasps/rejected", "/log",
+        "/world/grasps/chosen", "/world/grasps/candidates", "/world/grasps/rejected/collision", "/log",
+        "/world/grasps/refined", "/world/reconstruction/1", "/world/camera/policy_masks",
         "/world/bodies/panda_hand", "/world/bodies/object_0", "/world/bodies/world/0",
     ):
         assert f" - {entity} " in out, entity

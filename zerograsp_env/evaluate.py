@@ -212,7 +212,8 @@ def summarize(results: list[dict], cfg: EvalConfig) -> dict:
 
     Keys: success_rate (objects picked / objects), first_attempt_success_rate, mean_attempts,
     objects (scene, name, attempts, success, failure_reasons), failure_reason_counts,
-    policy_time_per_attempt_s / execution_time_per_attempt_s (medians), policy, seed, scenes.
+    policy_time_per_attempt_s / execution_time_per_attempt_s (medians),
+    policy_time_per_attempt_mean_s (mean), policy, seed, scenes.
     """
     objects = [o for r in results for o in r["objects"]]
     n = max(len(objects), 1)
@@ -233,6 +234,7 @@ def summarize(results: list[dict], cfg: EvalConfig) -> dict:
             {k: o[k] for k in ("scene", "name", "attempts", "success", "failure_reasons")} for o in objects
         ],
         "policy_time_per_attempt_s": round(float(np.median(ptimes)), 4) if ptimes else None,
+        "policy_time_per_attempt_mean_s": round(float(np.mean(ptimes)), 4) if ptimes else None,
         "execution_time_per_attempt_s": round(float(np.median(etimes)), 4) if etimes else None,
     }
 

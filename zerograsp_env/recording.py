@@ -11,8 +11,11 @@ Entity layout (world frame = robot base, z up, metres)::
     world/bodies/<body>/<geom index>   Mesh3D + the geom's pose in its body frame
     world/camera                       Transform3D (camera to world) + Pinhole (OpenCV / RDF axes)
     world/camera/rgb | depth | segmentation
+    world/camera/policy_masks          SegmentationImage of the instance masks the policy used
     world/points                       Points3D (policy cloud, or the depth unprojected)
-    world/grasps/candidates | rejected | chosen    LineStrips3D gripper glyphs
+    world/reconstruction/<label>       Points3D of the policy's per-object reconstruction
+    world/grasps/candidates | refined | chosen     LineStrips3D gripper glyphs (by score)
+    world/grasps/rejected/<reason>     LineStrips3D of rejected grasps, one entity per reason
     log                                TextLog (outcomes, rejection counts)
 
 Timelines:
@@ -225,6 +228,8 @@ class TrialRecorder:
         self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self._closed = False
         self._attempts = 0  # attempts logged so far
+        self._recon_labels: set[int] = set()  # reconstruction entities logged by the last attempt
+        self._rejected_reasons: set[str] = set()  # rejection entities logged so far
         self._scenes = 0
         self._t_offset = 0.0  # added to the simulation time on the sim_time timeline
         self._t_max = -np.inf  # largest sim_time logged so far (offset included)
@@ -442,6 +447,7 @@ class TrialRecorder:
 
         self._log_camera(obs)
         self._log_points(obs, output)
+        self._log_policy_state(output)
         self._log_grasps(output)
 
         # Robot (and object) motion.
@@ -514,6 +520,27 @@ class TrialRecorder:
             pts, colors = pts[idx], colors[idx]
         self.rec.log("world/points", rr.Points3D(pts.astype(np.float32), colors=colors, radii=0.002))
 
+    def _log_policy_state(self, output: PolicyOutput) -> None:
+        """The policy's instance masks and per-object reconstructions (cleared when absent)."""
+        masks = getattr(output, "masks", None) if output is not None else None
+        if masks is not None:
+            self.rec.log("world/camera/policy_masks", rr.SegmentationImage(np.asarray(masks).astype(np.uint16), opacity=0.5))
+        else:
+            self.rec.log("world/camera/policy_masks", rr.Clear(recursive=False))
+        recons = list(getattr(output, "reconstructions", []) or []) if output is not None else []
+        labels = set()
+        for r in recons:
+            pts = np.asarray(r.get("points_world_m", np.zeros((0, 3))), dtype=np.float32).reshape(-1, 3)
+            lab = int(r.get("label", len(labels)))
+            labels.add(lab)
+            if len(pts) > MAX_POINTS:
+                pts = pts[np.linspace(0, len(pts) - 1, MAX_POINTS).astype(np.int64)]
+            color = _PALETTE[lab % len(_PALETTE)]
+            self.rec.log(f"world/reconstruction/{lab}", rr.Points3D(pts, colors=np.tile(color, (len(pts), 1)), radii=0.0015))
+        for lab in self._recon_labels - labels:
+            self.rec.log(f"world/reconstruction/{lab}", rr.Clear(recursive=False))
+        self._recon_labels = labels
+
     def _log_strips(self, path: str, grasps: list[Grasp], colors: np.ndarray, radius: float) -> None:
         if not grasps:
             self.rec.log(path, rr.Clear(recursive=False))
@@ -526,9 +553,19 @@ class TrialRecorder:
         self._log_strips(
             "world/grasps/candidates", cand, _score_colors(np.array([g.score for g in cand], dtype=float)), 0.0008
         )
+        refined = list(getattr(output, "refined", []) or [])[:MAX_GRASPS] if output is not None else []
+        self._log_strips(
+            "world/grasps/refined", refined, _score_colors(np.array([g.score for g in refined], dtype=float)), 0.0008
+        )
         rejected = list(output.rejected) if output is not None else []
-        rej = [g for g, _ in rejected[:MAX_GRASPS]]
-        self._log_strips("world/grasps/rejected", rej, np.tile(_REJECTED_RGB, (len(rej), 1)).astype(np.uint8), 0.0005)
+        by_reason: dict[str, list[Grasp]] = {}
+        for g, reason in rejected:
+            by_reason.setdefault(str(reason), []).append(g)
+        for reason in sorted(set(by_reason) | self._rejected_reasons):
+            rej = by_reason.get(reason, [])[:MAX_GRASPS]
+            self._log_strips(f"world/grasps/rejected/{reason}", rej,
+                             np.tile(_REJECTED_RGB, (len(rej), 1)).astype(np.uint8), 0.0005)
+        self._rejected_reasons |= set(by_reason)
         chosen = [output.grasp] if output is not None and output.grasp is not None else []
         self._log_strips("world/grasps/chosen", chosen, np.array([_CHOSEN_RGB] * len(chosen), dtype=np.uint8), 0.002)
         if rejected:

@@ -86,7 +86,7 @@ class ModelConfig:
     occlusion_margin_m: float = 0.005
     # loss
     kl_weight: float = 0.5
-    kl_anneal_steps: int = 2000
+    kl_anneal_steps: int = 500
     occ_weight: float = 1.0
     normal_weight: float = 1.0
     sdf_weight: float = 1.0

@@ -168,8 +168,29 @@ class ZeroGraspNet(nn.Module):
                                         im.segmentation, im.intrinsics, b, cfg.occlusion_margin_m)
         return out
 
+    def encode(self, batch: OctreeBatch) -> dict:
+        """The z-independent part of :meth:`forward`: encoder, occlusion fields, multi-object
+        encoder. Returns ``latent`` (N_L, C), ``convs`` (encoder features per level),
+        ``object_of_node`` (N_L,) and, with occlusion, ``occlusion_fields``; pass it back as
+        ``encoded`` to decode several z without re-encoding."""
+        cfg = self.config
+        lat, fin = cfg.latent_depth, cfg.depth
+        octree_in = batch.octree_in
+        convs = self.encoder(octree_in.get_input_feature(INPUT_FEATURE, nempty=False), octree_in, fin)
+        x = convs[lat]  # (N_L, C), N_L = O * 8**L
+        pos, obj = node_centers_m(octree_in, lat, batch.centers_m, batch.half_size_m)
+        enc = {}
+        if cfg.use_occlusion:
+            fields = self.occlusion_fields(batch, pos, obj)
+            x = self.occlusion_fuse(torch.cat([x, self.occlusion(fields)], 1))
+            enc["occlusion_fields"] = fields
+        if cfg.use_multi_object:
+            x = self.multi_object(x, pos, batch.scene_index[obj])
+        enc.update(latent=x, convs=convs, object_of_node=obj)
+        return enc
+
     def forward(self, batch: OctreeBatch, z_source: str | None = None, generator: torch.Generator | None = None,
-                grow: bool | None = None) -> dict:
+                grow: bool | None = None, encoded: dict | None = None) -> dict:
         """Run the network.
 
         Args:
@@ -179,6 +200,7 @@ class ZeroGraspNet(nn.Module):
             generator: Random generator of the z samples.
             grow: Grow the output octree from the predicted splits (default: when the batch has
                 no target octree); else decode along ``batch.octree_gt``.
+            encoded: The output of :meth:`encode` for this batch (skips re-encoding).
 
         Returns:
             ``logits`` {level: (nnum_out[level],)} split logits, ``octree_out``, the finest
@@ -191,17 +213,12 @@ class ZeroGraspNet(nn.Module):
         grow = batch.octree_gt is None if grow is None else grow
         if not grow and batch.octree_gt is None:
             raise ZeroGraspError("decoding along the target octree (grow=False) needs a batch built with targets")
+        enc = self.encode(batch) if encoded is None else encoded
+        x, convs, obj = enc["latent"], enc["convs"], enc["object_of_node"]
         octree_in = batch.octree_in
-        convs = self.encoder(octree_in.get_input_feature(INPUT_FEATURE, nempty=False), octree_in, fin)
-        x = convs[lat]  # (N_L, C), N_L = O * 8**L
-        pos, obj = node_centers_m(octree_in, lat, batch.centers_m, batch.half_size_m)
         out = {}
-        if cfg.use_occlusion:
-            fields = self.occlusion_fields(batch, pos, obj)
-            x = self.occlusion_fuse(torch.cat([x, self.occlusion(fields)], 1))
-            out["occlusion_fields"] = fields
-        if cfg.use_multi_object:
-            x = self.multi_object(x, pos, batch.scene_index[obj])
+        if "occlusion_fields" in enc:
+            out["occlusion_fields"] = enc["occlusion_fields"]
         if cfg.use_cvae:
             z_source = z_source or ("prior_mean" if grow else "posterior")
             if z_source not in Z_SOURCES:
@@ -233,7 +250,8 @@ class ZeroGraspNet(nn.Module):
         return out
 
     @torch.no_grad()
-    def predict(self, scenes: Sequence[dict] | OctreeBatch, sample: bool = False, generator: torch.Generator | None = None) -> list[list[dict]]:
+    def predict(self, scenes: Sequence[dict] | OctreeBatch, sample: bool = False, generator: torch.Generator | None = None,
+                encoded: dict | None = None) -> list[list[dict]]:
         """Reconstruct every object and predict one grasp per reconstructed surface point.
 
         Runs in eval mode (restores the previous mode). z is the prior mean, or a prior sample
@@ -243,6 +261,7 @@ class ZeroGraspNet(nn.Module):
             scenes: Scene dicts (see :func:`build_batch`; targets are not needed) or a batch.
             sample: Sample z from the prior instead of taking its mean.
             generator: Random generator of the samples.
+            encoded: :meth:`encode` of the same batch, to decode several z cheaply.
 
         Returns:
             Per scene, per object (in the order of ``scene["objects"]``) a dict of numpy arrays in
@@ -258,7 +277,8 @@ class ZeroGraspNet(nn.Module):
         training = self.training
         self.eval()
         try:
-            out = self(batch, z_source="prior_sample" if sample else "prior_mean", generator=generator, grow=True)
+            out = self(batch, z_source="prior_sample" if sample else "prior_mean", generator=generator, grow=True,
+                       encoded=encoded)
         finally:
             self.train(training)
         octree, fin = out["octree_out"], cfg.depth
@@ -288,7 +308,17 @@ class ZeroGraspNet(nn.Module):
         return results
 
     @torch.no_grad()
-    def predict_samples(self, scenes: Sequence[dict] | OctreeBatch, num_samples: int, generator: torch.Generator | None = None) -> list[list[list[dict]]]:
-        """``num_samples`` outputs of :meth:`predict` with z sampled from the prior."""
+    def predict_samples(self, scenes: Sequence[dict] | OctreeBatch, num_samples: int, generator: torch.Generator | None = None,
+                        with_mean: bool = False) -> list[list[list[dict]]]:
+        """``num_samples`` outputs of :meth:`predict` with z sampled from the prior (the batch is
+        encoded once; only the CVAE and the decoder run per sample). With ``with_mean`` the
+        prior-mean prediction comes first (``num_samples + 1`` outputs)."""
         batch = scenes if isinstance(scenes, OctreeBatch) else build_batch(scenes, self.config, with_targets=False)
-        return [self.predict(batch, sample=True, generator=generator) for _ in range(num_samples)]
+        training = self.training
+        self.eval()
+        try:
+            encoded = self.encode(batch)
+        finally:
+            self.train(training)
+        outs = [self.predict(batch, encoded=encoded)] if with_mean else []
+        return outs + [self.predict(batch, sample=True, generator=generator, encoded=encoded) for _ in range(num_samples)]

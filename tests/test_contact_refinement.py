@@ -1,0 +1,68 @@
+"""Contact refinement on an analytic case: a box between the fingers."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from policy.contact_refinement import ContactRefinementConfig, refine_grasps
+
+
+def box_surface(lo, hi, n=6000, seed=0):
+    """(n, 3) points uniformly on the surface of the axis-aligned box [lo, hi]."""
+    rng = np.random.default_rng(seed)
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    size = hi - lo
+    areas = np.array([size[1] * size[2], size[0] * size[2], size[0] * size[1]])
+    face = rng.choice(3, n, p=areas / areas.sum())
+    pts = lo + rng.uniform(size=(n, 3)) * size
+    side = rng.integers(0, 2, n)
+    pts[np.arange(n), face] = np.where(side == 1, hi[face], lo[face])
+    return pts
+
+
+# gripper frame: a rotated, translated frame, to check the frame handling too
+R = Rotation.from_euler("xyz", [20, -35, 70], degrees=True).as_matrix()
+P = np.array([0.4, -0.1, 0.2])
+
+
+def _in_world(pts_gripper):
+    return pts_gripper @ R.T + P
+
+
+@pytest.mark.parametrize("predicted_width, expected_width", [(0.06, 0.06), (0.045, 0.045), (0.10, 0.06), (0.041, 0.045)])
+def test_box_between_the_fingers(predicted_width, expected_width):
+    # 4 cm along the closing axis, off-centre by +5 mm; 1 cm along the approach, from 0 to +1 cm
+    box = _in_world(box_surface([0.0, -0.015, -0.03], [0.01, 0.025, 0.03]))
+    out = refine_grasps(P[None], R[None], [predicted_width], box)
+    assert out.valid[0], out.reason
+    # span 4 cm; gap (w - span) / 2 clamped to [2.5, 10] mm on each side
+    assert out.contact_span_m[0] == pytest.approx(0.04, abs=1e-3)
+    assert out.widths_m[0] == pytest.approx(expected_width, abs=1.5e-3)
+    assert out.center_shift_m[0] == pytest.approx(0.005, abs=1e-3)
+    assert out.depth_shift_m[0] == pytest.approx(0.005, abs=1e-3)  # contacts' mean approach coordinate
+    expected_tcp = P + 0.005 * R[:, 1] + 0.005 * R[:, 0]
+    np.testing.assert_allclose(out.positions_m[0], expected_tcp, atol=1.5e-3)
+
+
+def test_depth_shift_is_capped():
+    box = _in_world(box_surface([0.015, -0.02, -0.03], [0.035, 0.02, 0.03]))  # contacts beyond the cap
+    cfg = ContactRefinementConfig(max_depth_shift_m=0.01)
+    out = refine_grasps(P[None], R[None], [0.05], box, config=cfg)
+    assert out.valid[0]
+    assert out.depth_shift_m[0] == pytest.approx(0.01)
+
+
+def test_empty_and_too_wide():
+    far = _in_world(box_surface([0.2, -0.02, -0.02], [0.24, 0.02, 0.02]))  # nowhere near the fingers
+    wide = _in_world(box_surface([0.0, -0.034, -0.03], [0.01, 0.034, 0.03]))  # 6.8 cm + 2 x 2.5 mm > 7 cm
+    out = refine_grasps(np.stack([P, P]), np.stack([R, R]), [0.05, 0.08], [far, wide], np.array([0, 1]))
+    assert out.reason.tolist() == ["empty", "too_wide"]
+    assert not out.valid.any()
+    np.testing.assert_allclose(out.positions_m[0], P)  # empty grasps are left as they were
+
+
+def test_bad_inputs():
+    with pytest.raises(ValueError, match="rotations"):
+        refine_grasps(np.zeros((2, 3)), np.zeros((1, 3, 3)), [0.05, 0.05], np.zeros((5, 3)))
+    with pytest.raises(ValueError, match="object_index"):
+        refine_grasps(np.zeros((1, 3)), np.eye(3)[None], [0.05], [np.zeros((5, 3))], np.array([3]))

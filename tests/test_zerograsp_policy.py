@@ -1,0 +1,199 @@
+"""The ZeroGrasp policy pipeline with a stub network of known output.
+
+Scene (world frame, table z = 0), seen by a top-down camera:
+* object 1: box A, 4 x 4 x 5 cm at (0.5, 0, 0.025);
+* object 2: box B, 3 x 4 x 6 cm at x in [0.525, 0.555], next to A along +x.
+
+The stub "reconstructs" both boxes exactly and proposes four grasps on A (top-down):
+* g_good  (0.90): closing along y across A: free;
+* g_coll  (0.95): closing along x: its +x finger lands on B -> collision;
+* g_dup   (0.85): g_good moved 1 cm: a duplicate for grasp-NMS;
+* g_empty (0.50): 15 cm above A: nothing between the fingers -> empty.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from policy.model import get_config
+from policy.zerograsp import ZeroGraspConfig, ZeroGraspPolicy
+from tests.test_contact_refinement import box_surface
+from zerograsp_env.errors import ZeroGraspError
+from zerograsp_env.grasp import Grasp, actions_from_graspnet_array
+
+W, H, F = 160, 120, 150.0
+K = np.array([[F, 0, W / 2], [0, F, H / 2], [0, 0, 1.0]])
+# top-down camera 0.5 m above (0.5, 0, 0): camera x = -world y, y = -world x, z = -world z
+T_CAM = np.eye(4)
+T_CAM[:3, :3] = np.column_stack([[0, -1, 0], [-1, 0, 0], [0, 0, -1]])
+T_CAM[:3, 3] = [0.5, 0.0, 0.5]
+BOX_A = ([0.48, -0.02, 0.0], [0.52, 0.02, 0.05])
+BOX_B = ([0.525, -0.02, 0.0], [0.555, 0.02, 0.06])
+DOWN = np.array([0.0, 0.0, -1.0])
+
+
+def _render():
+    """Depth (H, W) [m] and labels of the two boxes' top faces on the table."""
+    v, u = np.mgrid[0:H, 0:W]
+    ray = np.stack([(u - K[0, 2]) / F, (v - K[1, 2]) / F, np.ones_like(u, float)], -1)
+    depth, seg = np.full((H, W), 0.5, np.float32), np.zeros((H, W), np.int32)
+    for label, (lo, hi) in ((1, BOX_A), (2, BOX_B)):
+        d = 0.5 - hi[2]
+        p = (ray * d) @ T_CAM[:3, :3].T + T_CAM[:3, 3]
+        inside = (p[..., 0] >= lo[0]) & (p[..., 0] <= hi[0]) & (p[..., 1] >= lo[1]) & (p[..., 1] <= hi[1])
+        closer = inside & (d < depth)
+        depth[closer], seg[closer] = d, label
+    return np.full((H, W, 3), 128, np.uint8), depth, seg
+
+
+def _cam(points_world):
+    Ti = np.linalg.inv(T_CAM)
+    return points_world @ Ti[:3, :3].T + Ti[:3, 3]
+
+
+def _grasp_point(p, approach, closing, width, score):
+    return {"p": np.asarray(p, float), "x": np.asarray(approach, float), "y": np.asarray(closing, float), "w": width, "s": score}
+
+
+GRASPS = {
+    "good": _grasp_point([0.5, -0.02, 0.03], DOWN, [0, 1, 0], 0.04, 0.90),
+    "coll": _grasp_point([0.48, 0.0, 0.03], DOWN, [1, 0, 0], 0.04, 0.95),
+    "dup": _grasp_point([0.51, -0.02, 0.03], DOWN, [0, 1, 0], 0.04, 0.85),
+    "empty": _grasp_point([0.5, -0.02, 0.20], DOWN, [0, 1, 0], 0.04, 0.50),
+}
+
+
+def _prediction(box, grasps, seed):
+    pts = box_surface(*box, n=3000, seed=seed)
+    normals = np.zeros_like(pts)  # outward face normals of the box
+    lo, hi = np.asarray(box[0]), np.asarray(box[1])
+    for axis in range(3):
+        normals[np.isclose(pts[:, axis], lo[axis]), axis] = -1
+        normals[np.isclose(pts[:, axis], hi[axis]), axis] = 1
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    n = len(pts)
+    approach, closing = np.tile(DOWN, (n, 1)), np.tile([0.0, 1.0, 0.0], (n, 1))
+    width, score = np.full(n, 0.04), np.zeros(n)
+    extra = []
+    for g in grasps:
+        extra.append(g["p"])
+    if extra:
+        pts = np.concatenate([pts, np.array(extra)])
+        normals = np.concatenate([normals, -np.array([g["y"] for g in grasps])])
+        approach = np.concatenate([approach, np.array([g["x"] for g in grasps])])
+        closing = np.concatenate([closing, -np.array([g["y"] for g in grasps])])  # sign must not matter
+        width = np.concatenate([width, [g["w"] for g in grasps]])
+        score = np.concatenate([score, [g["s"] for g in grasps]])
+    R = np.linalg.inv(T_CAM)[:3, :3]
+    return {
+        "points_m": _cam(pts).astype(np.float32), "normals": (normals @ R.T).astype(np.float32),
+        "approach": (approach @ R.T).astype(np.float32), "closing": (closing @ R.T).astype(np.float32),
+        "width_m": width.astype(np.float32), "depth_m": np.full(len(pts), 0.02, np.float32),
+        "score": score.astype(np.float32),
+    }
+
+
+class StubNet:
+    """Stands in for ZeroGraspNet: fixed reconstructions; the second shape sample widens box A."""
+
+    def __init__(self):
+        self.config = get_config("tiny")
+        self.calls = 0
+
+    def eval(self):
+        return self
+
+    def predict_samples(self, batch, num_samples, generator=None, with_mean=False):
+        self.calls += 1
+        mean = [_prediction(BOX_A, list(GRASPS.values()), 0), _prediction(BOX_B, [], 1)]
+        wide_a = ([0.48, -0.03, 0.0], [0.52, 0.03, 0.05])  # the fingers of "good" / "dup" hit it
+        samples = [mean, [_prediction(wide_a, [], 2), _prediction(BOX_B, [], 3)]][:num_samples]
+        return [[mean]] + [[s] for s in samples]
+
+
+def _policy(**overrides):
+    return ZeroGraspPolicy(dataclasses.replace(ZeroGraspConfig(), **overrides), model=StubNet())
+
+
+def _obs():
+    rgb, depth, seg = _render()
+    from zerograsp_env.robot import HOME_QPOS_RAD
+
+    return {"rgb": rgb, "depth": depth, "segmentation": seg, "intrinsics": K, "cam_to_world": T_CAM,
+            "robot_qpos": np.concatenate([HOME_QPOS_RAD, [0.04, 0.04]])}
+
+
+def _which(grasp):
+    """Name of the stub grasp nearest to ``grasp`` (TCP distance, closing direction)."""
+    def dist(k):
+        g = GRASPS[k]
+        tcp = g["p"] + 0.5 * g["w"] * g["y"]
+        return np.linalg.norm(tcp - grasp.position_world_m) + 0.1 * (1 - abs(grasp.closing_world @ g["y"]))
+
+    return min(GRASPS, key=dist)
+
+
+def test_pipeline_refines_rejects_and_suppresses():
+    obs = _obs()
+    pred = _policy(num_shape_samples=0).predict(obs["rgb"], obs["depth"], K, T_CAM, obs["segmentation"])
+    names = [_which(g) for g in pred.grasps]
+    assert names == ["good"]  # coll: collision, dup: NMS, empty: empty
+    reasons = {r for _, r in pred.rejected}
+    assert {"collision", "empty"} <= reasons
+    g = pred.grasps[0]
+    # refined: centred between the contacts (y = 0), width = 4 cm span + 2 x 2.5 mm
+    assert g.width_m == pytest.approx(0.045, abs=1.5e-3)
+    assert abs(g.position_world_m[1]) < 1.5e-3
+    assert g.approach_world @ DOWN == pytest.approx(1.0)
+    # GraspNet rows agree with the grasps
+    assert pred.grasp_rows.shape == (1, 17) and pred.grasp_rows[0, 16] == 1
+    np.testing.assert_allclose(actions_from_graspnet_array(pred.grasp_rows)[0, :3], g.position_world_m, atol=1e-6)
+    assert [r["label"] for r in pred.reconstructions] == [1, 2]
+
+
+def test_ablations_change_the_pipeline():
+    obs = _obs()
+    args = (obs["rgb"], obs["depth"], K, T_CAM, obs["segmentation"])
+    no_coll = _policy(num_shape_samples=0, collision="none").predict(*args)
+    assert _which(no_coll.grasps[0]) == "coll"
+    depth_coll = _policy(num_shape_samples=0, collision="depth").predict(*args)
+    assert "coll" not in [_which(g) for g in depth_coll.grasps]  # B's top face is observed
+    no_refine = _policy(num_shape_samples=0, refine=False).predict(*args)
+    assert no_refine.grasps[0].width_m == pytest.approx(0.04)  # the predicted span, unrefined
+
+
+def test_shape_samples_lower_the_score_of_unstable_grasps():
+    obs = _obs()
+    pred = _policy(num_shape_samples=2, stability_weight=0.5).predict(obs["rgb"], obs["depth"], K, T_CAM, obs["segmentation"])
+    # "good" collides with the widened box A in 1 of 2 samples: 0.9 x (1 - 0.5 + 0.5 x 0.5)
+    assert _which(pred.grasps[0]) == "good"
+    assert pred.grasps[0].score == pytest.approx(0.9 * 0.75, abs=1e-6)
+
+
+def test_act_replans_away_from_an_earlier_attempt():
+    obs = _obs()
+    policy = _policy(num_shape_samples=0)
+    first = policy.act(obs)
+    assert isinstance(first.grasp, Grasp) and not first.debug["fallback"]
+    assert first.grasp.score == pytest.approx(0.9)
+    assert len(first.reconstructions) == 2 and first.masks.shape == (H, W)
+    second = policy.act(obs)  # same view again: the earlier attempt is penalised
+    assert second.debug["counts"]["repeats_penalised"] >= 1
+    assert second.grasp.score == pytest.approx(0.9 * policy.config.repeat_penalty)
+    policy.reset()
+    assert policy.act(obs).grasp.score == pytest.approx(0.9)
+
+
+def test_errors_and_depth_masks():
+    obs = _obs()
+    with pytest.raises(ZeroGraspError, match="masks"):
+        _policy().predict(obs["rgb"], obs["depth"], K, T_CAM)
+    with pytest.raises(ValueError, match="rgb"):
+        _policy().predict(obs["rgb"][:10], obs["depth"], K, T_CAM, obs["segmentation"])
+    with pytest.raises(ZeroGraspError, match="collision"):
+        ZeroGraspConfig(collision="mesh")
+    pred = _policy(masks="depth", num_shape_samples=0).predict(obs["rgb"], obs["depth"], K, T_CAM)
+    assert len(np.unique(pred.masks[pred.masks > 0])) == 2  # the two boxes, found from depth alone
