@@ -26,7 +26,7 @@ $(VENV)/.installed: pyproject.toml
 setup: system-deps $(VENV)/.installed
 
 demo: setup
-	$(PY) -m zerograsp_env.evaluate --policy geometric --scenes 2 --seed 0 --record runs/demo.rrd --json runs/demo.json
+	$(PY) -m zerograsp_env.evaluate --policy zerograsp --scenes 2 --seed 0 --record runs/demo.rrd --json runs/demo.json
 	$(VENV)/bin/rerun rrd verify runs/demo.rrd
 
 test: setup

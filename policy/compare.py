@@ -58,6 +58,7 @@ DEFAULT_POLICIES: tuple[str, ...] = (
     "zerograsp-no-refine",
     "zerograsp-no-collision",
     "zerograsp-depth-collision",
+    "zerograsp-depth-masks",
     "zerograsp",
 )
 _FORMAT = "zerograsp-compare-v1"

@@ -267,6 +267,13 @@ def test_cvae_samples_differ_and_prior_mean_is_deterministic(trained, scenes):
     samples = net.predict_samples(scenes, 2, generator=gen)
     s0, s1 = [np.concatenate([r["score"] for r in s[0] + s[1]]) for s in samples]
     assert s0.shape != s1.shape or not np.array_equal(s0, s1)
+    # encoded once: the prior-mean output equals predict(), the samples equal re-encoded ones
+    mean_first = net.predict_samples(scenes, 2, generator=torch.Generator().manual_seed(0), with_mean=True)
+    assert len(mean_first) == 3
+    for ra, rb in zip(mean_first[0][0] + mean_first[0][1], a[0] + a[1]):
+        np.testing.assert_allclose(ra["points_m"], rb["points_m"], atol=1e-5)
+    for ra, rb in zip(mean_first[1][0] + mean_first[1][1], samples[0][0] + samples[0][1]):
+        np.testing.assert_allclose(ra["score"], rb["score"], atol=1e-5)
 
 
 def test_kl_divergence():

@@ -197,3 +197,27 @@ def test_errors_and_depth_masks():
         ZeroGraspConfig(collision="mesh")
     pred = _policy(masks="depth", num_shape_samples=0).predict(obs["rgb"], obs["depth"], K, T_CAM)
     assert len(np.unique(pred.masks[pred.masks > 0])) == 2  # the two boxes, found from depth alone
+
+
+@pytest.mark.parametrize("name", ["zerograsp", "octree-unet"])
+def test_shipped_weights_drive_the_policy_in_the_env(name):
+    """The registered policies load the weights in policy/weights/ and reconstruct what they see."""
+    import gymnasium as gym
+
+    import zerograsp_env  # noqa: F401
+    from policy.base import make_policy
+
+    env = gym.make("ZeroGraspPick-v0", num_objects=2, width=320, height=240)
+    obs, _ = env.reset(seed=1)
+    policy = make_policy(name, env)
+    out = policy.act(obs)
+    assert out.grasp is not None and not out.debug["fallback"]
+    labels = set(np.unique(obs["segmentation"][obs["segmentation"] > 0]).tolist())
+    assert {r["label"] for r in out.reconstructions} <= labels and len(out.reconstructions) >= 1
+    for r in out.reconstructions:  # the reconstruction lies where the object was observed
+        assert len(r["points_world_m"]) > 50
+        gap = np.linalg.norm(r["points_world_m"].mean(0) - r["observed_world_m"].mean(0))
+        assert gap < 0.05
+    _, _, _, _, info = env.step(out.grasp.to_action())
+    assert info["attempt"]["failure_reason"] != "invalid_action"
+    env.close()

@@ -122,12 +122,41 @@ def _network_inference(obs: dict, repeats: int) -> dict:
     with torch.no_grad():
         model.predict([scene])  # warm-up
         t = _median_time(lambda: model.predict([scene]), repeats)
-    return {
+    out = {
         "network_inference_s": t,
         "network_objects": len(scene["objects"]),
         "network_weights": "shipped" if trained else "untrained (no shipped weights yet)",
         "torch_threads": torch.get_num_threads(),
     }
+    if trained:
+        out.update(_policy_time(obs, model, repeats))
+    return out
+
+
+def _policy_time(obs: dict, model, repeats: int) -> dict:
+    """Median wall time of one full ``zerograsp`` policy decision (masks, network with shape
+    samples, decoding, refinement, collision checks, NMS, IK), with the env's masks and with
+    masks from depth, and the per-stage medians of the former."""
+    import dataclasses
+
+    from policy.zerograsp import ZeroGraspConfig, ZeroGraspPolicy
+
+    out = {}
+    for key, masks in (("policy_zerograsp_s", "sim"), ("policy_zerograsp_depth_masks_s", "depth")):
+        policy = ZeroGraspPolicy(dataclasses.replace(ZeroGraspConfig(), masks=masks), model=model)
+        stages: dict[str, list[float]] = {}
+
+        def decide():
+            policy.reset()
+            for k, v in policy.act(obs).debug["timings"].items():
+                stages.setdefault(k, []).append(v)
+
+        decide()  # warm-up
+        stages.clear()
+        out[key] = _median_time(decide, repeats)
+        if masks == "sim":
+            out["policy_zerograsp_stages_s"] = {k: round(float(np.median(v)), 4) for k, v in stages.items()}
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -150,11 +179,15 @@ def main(argv: list[str] | None = None) -> int:
         "attempt_sim_s": "grasp attempt, simulated time [s]",
         "attempt_planning_s": "grasp attempt, planning share [s]",
         "network_inference_s": "ZeroGrasp network, one scene [s]",
+        "policy_zerograsp_s": "zerograsp policy, one decision (sim masks) [s]",
+        "policy_zerograsp_depth_masks_s": "zerograsp policy, one decision (depth masks) [s]",
     }
     for key, label in labels.items():
         print(f"{label:<52} {res.get(key)}")
     if res.get("network_inference_s") is not None:
         print(f"  ({res['network_objects']} objects, {res['network_weights']}, {res['torch_threads']} torch threads)")
+    if res.get("policy_zerograsp_stages_s"):
+        print("  stages: " + ", ".join(f"{k} {v}" for k, v in res["policy_zerograsp_stages_s"].items()))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(res, indent=2))
