@@ -32,6 +32,7 @@ import ocnn
 import torch
 import torch.nn.functional as F
 from ocnn.octree import Octree, Points
+from scipy.spatial import cKDTree
 
 from zerograsp_env.errors import ZeroGraspError
 
@@ -138,16 +139,16 @@ def object_center_m(partial_points_m: np.ndarray) -> np.ndarray:
     return 0.5 * (p.min(0) + p.max(0))
 
 
-def estimate_normals(points_m: torch.Tensor, k: int, chunk: int = 2048) -> torch.Tensor:
+def estimate_normals(points_m: torch.Tensor, k: int) -> torch.Tensor:
     """Unit normals of an observed point cloud, oriented towards the camera.
 
-    PCA of the ``k`` nearest neighbours (smallest eigenvector of their covariance); the sign
-    makes ``n . (0 - p) >= 0`` (the camera sits at the origin of the camera frame).
+    PCA of the ``k`` nearest neighbours (found with a KD-tree; smallest eigenvector of their
+    covariance); the sign makes ``n . (0 - p) >= 0`` (the camera sits at the origin of the
+    camera frame).
 
     Args:
         points_m: (P, 3) points in the camera frame [m].
         k: Neighbours per point (clipped to P).
-        chunk: Rows of the distance matrix computed at once.
 
     Returns:
         (P, 3) float32 normals.
@@ -157,8 +158,8 @@ def estimate_normals(points_m: torch.Tensor, k: int, chunk: int = 2048) -> torch
     if n_pts < 3:
         return F.normalize(-p, dim=1).float()
     k = min(k, n_pts)
-    nn_idx = torch.cat([torch.cdist(p[i:i + chunk], p).topk(k, largest=False).indices for i in range(0, n_pts, chunk)])
-    nb = p[nn_idx]  # (P, k, 3)
+    _, nn_idx = cKDTree(p.numpy()).query(p.numpy(), k=k)
+    nb = p[torch.from_numpy(np.asarray(nn_idx, dtype=np.int64).reshape(n_pts, k))]  # (P, k, 3)
     nb = nb - nb.mean(1, keepdim=True)
     _, vecs = torch.linalg.eigh(nb.transpose(1, 2) @ nb)  # ascending eigenvalues
     n = vecs[..., 0]  # (P, 3)
