@@ -15,7 +15,10 @@ within ``max_depth_shift`` of the pads) are the candidates for contact:
   because the executor opens another ``open_margin_m`` wider);
 * depth: the TCP moves along x to the mean approach coordinate of the two contacts, so that
   both contacts lie on the pads (``Z(c)`` of the paper, for the Panda's short pads), by at most
-  ``max_depth_shift_m``.
+  ``max_depth_shift_m``;
+* contact quality (when the reconstruction's normals are given): the force-closure measure of
+  the dataset's labels, ``q = min(n_L . y, -n_R . y)`` with the median outward normals of the
+  two contact bands; a grasp whose ``q`` is below ``min_quality`` is ``not_antipodal``.
 
 Everything is vectorised over grasps with a KD-tree ball query per grasp; lengths in metres.
 """
@@ -44,6 +47,8 @@ class ContactRefinementConfig:
         max_width_m: A refined width above this is ``too_wide`` (the hand opens to 0.08 m, and
             the executor adds its margin).
         min_points: Fewer slab points than this: ``empty`` (the paper's 10-point rule).
+        min_quality: Contact quality below this: ``not_antipodal`` (cos(atan(0.5)) = 0.89 is
+            force closure at friction 0.5; with normals only).
         hand: Finger geometry (height of the slab, pad length).
     """
 
@@ -53,6 +58,7 @@ class ContactRefinementConfig:
     contact_band_m: float = 0.003
     max_width_m: float = 0.07
     min_points: int = 10
+    min_quality: float = 0.5
     hand: HandGeometry = field(default_factory=HandGeometry)
 
 
@@ -67,7 +73,8 @@ class RefinedGrasps:
         depth_shift_m: (G,) TCP move along the approach [m] (+ = deeper).
         center_shift_m: (G,) TCP move along the closing direction [m].
         points_in_slab: (G,) object points in the closing slab.
-        reason: (G,) object array: "" (valid), "empty" or "too_wide".
+        quality: (G,) contact quality in [-1, 1] (nan without normals or contacts).
+        reason: (G,) object array: "" (valid), "empty", "too_wide" or "not_antipodal".
     """
 
     positions_m: np.ndarray
@@ -76,6 +83,7 @@ class RefinedGrasps:
     depth_shift_m: np.ndarray
     center_shift_m: np.ndarray
     points_in_slab: np.ndarray
+    quality: np.ndarray
     reason: np.ndarray
 
     @property
@@ -91,6 +99,7 @@ def refine_grasps(
     object_points_m: np.ndarray | list[np.ndarray],
     object_index: np.ndarray | None = None,
     config: ContactRefinementConfig = ContactRefinementConfig(),
+    object_normals: np.ndarray | list[np.ndarray] | None = None,
 ) -> RefinedGrasps:
     """Refine G grasps against the reconstructed points of their objects.
 
@@ -101,6 +110,8 @@ def refine_grasps(
         object_points_m: (N, 3) points of one object, or a list of (N_k, 3) per object.
         object_index: (G,) index into the list per grasp (None: one object).
         config: Gaps, depth shift, limits.
+        object_normals: Outward unit normals matching ``object_points_m`` (same structure), for
+            the contact quality; None skips it.
 
     Raises:
         ValueError: Inconsistent shapes or an object index out of range.
@@ -115,6 +126,11 @@ def refine_grasps(
     for c in clouds:
         if c.ndim != 2 or c.shape[1] != 3:
             raise ValueError(f"object points: expected (N, 3), found {c.shape}")
+    normals = None
+    if object_normals is not None:
+        normals = [np.asarray(object_normals, dtype=float)] if not isinstance(object_normals, list) else [np.asarray(n, dtype=float) for n in object_normals]
+        if len(normals) != len(clouds) or any(n.shape != c.shape for n, c in zip(normals, clouds)):
+            raise ValueError("object_normals: expected the shapes of object_points_m")
     idx = np.zeros(G, dtype=np.int64) if object_index is None else np.asarray(object_index, dtype=np.int64).reshape(-1)
     if len(idx) != G or (G and (idx.min() < 0 or idx.max() >= len(clouds))):
         raise ValueError(f"object_index: expected {G} indices in [0, {len(clouds)}), found {np.shape(object_index)}")
@@ -123,6 +139,7 @@ def refine_grasps(
     span = np.full(G, np.nan)
     dshift, cshift = np.zeros(G), np.zeros(G)
     n_slab = np.zeros(G, dtype=np.int64)
+    quality = np.full(G, np.nan)
     reason = np.full(G, "empty", dtype=object)
     half_h = hand.finger_height_m / 2
     x_lo = -hand.pad_half_length_m - cfg.max_depth_shift_m
@@ -140,13 +157,15 @@ def refine_grasps(
             q = (cloud[near] - P[g]) @ R[g]  # (k, 3) gripper frame
             inside = (np.abs(q[:, 2]) <= half_h) & (np.abs(q[:, 1]) <= W[g] / 2 + cfg.max_gap_m) & (q[:, 0] >= x_lo) & (q[:, 0] <= x_hi)
             q = q[inside]
+            ny = normals[k][np.asarray(near)[inside]] @ R[g][:, 1] if normals is not None else None  # normals . y
             n_slab[g] = len(q)
             if len(q) < cfg.min_points:
                 continue
             y_left, y_right = q[:, 1].max(), q[:, 1].min()
-            band_l = q[q[:, 1] >= y_left - cfg.contact_band_m, 0]
-            band_r = q[q[:, 1] <= y_right + cfg.contact_band_m, 0]
-            z_contact = 0.5 * (band_l.mean() + band_r.mean())
+            in_l, in_r = q[:, 1] >= y_left - cfg.contact_band_m, q[:, 1] <= y_right + cfg.contact_band_m
+            z_contact = 0.5 * (q[in_l, 0].mean() + q[in_r, 0].mean())
+            if ny is not None:  # outward normals: +y at the left contact, -y at the right one
+                quality[g] = min(float(np.median(ny[in_l])), float(np.median(-ny[in_r])))
             s = float(y_left - y_right)
             centre = 0.5 * (y_left + y_right)
             gap = 0.5 * (W[g] - s)  # dW after re-centring (equal on both sides)
@@ -155,4 +174,6 @@ def refine_grasps(
             out_P[g] = P[g] + centre * R[g][:, 1] + shift * R[g][:, 0]
             out_W[g], span[g], dshift[g], cshift[g] = width, s, shift, centre
             reason[g] = "too_wide" if width > cfg.max_width_m else ""
-    return RefinedGrasps(out_P, out_W, span, dshift, cshift, n_slab, reason)
+            if not reason[g] and quality[g] < cfg.min_quality:
+                reason[g] = "not_antipodal"
+    return RefinedGrasps(out_P, out_W, span, dshift, cshift, n_slab, quality, reason)

@@ -1,9 +1,9 @@
 """Decode the network's per-voxel grasp predictions into grasp candidates (world frame).
 
 The network (:meth:`policy.model.ZeroGraspNet.predict`) gives, per reconstructed surface point
-``p`` of an object (camera frame), one grasp: approach ``x``, closing ``y`` (trained without a
-sign; decoded to point INTO the object, against the predicted outward normal at ``p``, which is
-one contact), contact span ``w``, GraspNet depth ``d`` and
+``p`` of an object (camera frame), one grasp: approach ``x``, closing ``y`` (in the labels
+``y = -n_p``, into the object at the contact ``p``; decoded by default as the negated predicted
+normal, the closing head being a sign-free blend of nearby labels), contact span ``w``, GraspNet depth ``d`` and
 ``score = graspness x quality``. Following the dataset's labels (``policy.data.object_labels``)
 the other contact is ``p + w y`` and the TCP (centre between the pads) goes to the contact
 centre ``p + (w / 2) y``, so both contacts lie on the pads.
@@ -92,7 +92,9 @@ def decode_grasps(
     cam_to_world: np.ndarray,
     object_index: int,
     max_grasps: int = 64,
-    min_score: float = 0.05,
+    min_score: float = 0.0,
+    use_normal_closing: bool = True,
+    extra_approaches_deg: tuple[float, ...] = (),
 ) -> GraspCandidates:
     """The ``max_grasps`` best-scoring grasps of one object's prediction, in the world frame.
 
@@ -104,6 +106,16 @@ def decode_grasps(
         object_index: Written to ``object_index`` of every candidate.
         max_grasps: Keep at most this many, best score first.
         min_score: Drop grasps scoring below this.
+        use_normal_closing: Close along the negated predicted surface normal (trained on every
+            surface voxel, sharper than the closing head, which regresses a blend of the
+            sampled grasps near a point); the approach is made orthogonal to it.
+        extra_approaches_deg: Per decoded point, also these approaches: the most downward
+            direction orthogonal to the closing direction turned by each angle [deg] about it
+            (the labels cover the full circle of approaches about the closing axis, so the
+            approach head regresses a blend); each copy keeps the point's score.
+
+    Returns:
+        ``max_grasps x (1 + len(extra_approaches_deg))`` candidates at most.
     """
     T = np.asarray(cam_to_world, dtype=float)
     if T.shape != (4, 4):
@@ -113,15 +125,40 @@ def decode_grasps(
     order = order[score[order] >= min_score][:max_grasps]
     p = np.asarray(prediction["points_m"], dtype=float)[order]
     x = np.asarray(prediction["approach"], dtype=float)[order]
-    y = np.asarray(prediction["closing"], dtype=float)[order]
-    x /= np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-9)
-    y = y - (y * x).sum(1, keepdims=True) * x
-    y /= np.maximum(np.linalg.norm(y, axis=1, keepdims=True), 1e-9)
-    # the closing loss is sign-free: point y into the object, against the outward normal at p
     n = np.asarray(prediction["normals"], dtype=float)[order]
-    y *= np.where((y * n).sum(1) > 0.0, -1.0, 1.0)[:, None]
+    if use_normal_closing:
+        y = -n  # the labels' closing direction: into the object at the contact p
+    else:
+        y = np.asarray(prediction["closing"], dtype=float)[order]
+        # the closing loss is sign-free: point y into the object, against the outward normal at p
+        y *= np.where((y * n).sum(1) > 0.0, -1.0, 1.0)[:, None]
+    y /= np.maximum(np.linalg.norm(y, axis=1, keepdims=True), 1e-9)
+    # the most downward approach orthogonal to y (world -z in the camera frame; any normal to y
+    # when y is vertical)
+    down = T[:3, :3].T @ np.array([0.0, 0.0, -1.0])
+    a = down[None] - (y @ down)[:, None] * y
+    flat = np.linalg.norm(a, axis=1) < 1e-6
+    if flat.any():
+        alt = np.where(np.abs(y[flat, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+        a[flat] = alt - (alt * y[flat]).sum(1, keepdims=True) * y[flat]
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    x = x - (x * y).sum(1, keepdims=True) * y  # approach orthogonal to the closing direction
+    degenerate = np.linalg.norm(x, axis=1) < 1e-3  # predicted approach along the closing line
+    x[degenerate] = a[degenerate]
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
     w = np.asarray(prediction["width_m"], dtype=float)[order]
     d = np.asarray(prediction["depth_m"], dtype=float)[order]
+    s = score[order]
+    approaches = [x]
+    if extra_approaches_deg:
+        # the downward approach turned about y: top-down-ish grasps suit a table-mounted arm
+        b = np.cross(y, a)
+        for deg in extra_approaches_deg:
+            t = np.radians(deg)
+            approaches.append(np.cos(t) * a + np.sin(t) * b)
+    n_var = len(approaches)
+    x = np.concatenate(approaches)
+    y, p, w, d, s = (np.concatenate([v] * n_var) for v in (y, p, w, d, s))
     tcp_cam = p + 0.5 * w[:, None] * y
     R_cam = np.stack([x, y, np.cross(x, y)], axis=2)
     Rw = T[:3, :3]
@@ -130,6 +167,6 @@ def decode_grasps(
         rotations=np.einsum("ij,gjk->gik", Rw, R_cam),
         widths_m=w,
         depths_m=d,
-        scores=score[order],
-        object_index=np.full(len(order), int(object_index), dtype=np.int64),
+        scores=s,
+        object_index=np.full(len(s), int(object_index), dtype=np.int64),
     )

@@ -11,8 +11,10 @@ in; ranked grasps and per-object reconstructions out; nothing else is read):
    with ``num_shape_samples`` also that many shapes with z sampled from the prior;
 3. **decoding**: the best ``grasps_per_object`` grasps per object by graspness x quality
    (:mod:`policy.grasp_decoding`);
-4. **contact refinement** of width and depth on the object's reconstruction
-   (:mod:`policy.contact_refinement`; off in ``zerograsp-no-refine``);
+4. **contact refinement** of width and depth on the object's reconstruction, and the contacts'
+   force-closure quality from the reconstructed normals, which multiplies the score (below
+   ``refinement.min_quality``: rejected) (:mod:`policy.contact_refinement`; all off in
+   ``zerograsp-no-refine``);
 5. **collision detection** of the Panda hand's boxes (:mod:`policy.gripper_collision`)
    against the reconstruction of every object plus every ``observed_stride``-th observed
    point, and the table plane; fewer than 10 points between the fingers = empty
@@ -75,7 +77,9 @@ class ZeroGraspConfig:
         stability_weight: ``w`` of the stability factor.
         max_points_per_object: Observed points per object fed to the network (subsampled).
         min_object_pixels: Smaller masks are ignored.
-        grasps_per_object: Decoded grasps per object, best score first.
+        grasps_per_object: Decoded surface points per object, best score first.
+        extra_approaches_deg: Extra approaches per decoded point (see
+            :func:`policy.grasp_decoding.decode_grasps`).
         min_score: Decoded grasps scoring below this are dropped.
         observed_stride: Every n-th observed point joins the reconstruction as obstacle.
         depth_voxel_m: Voxel size of the observed obstacle cloud with ``collision="depth"``.
@@ -101,7 +105,8 @@ class ZeroGraspConfig:
     max_points_per_object: int = 2048
     min_object_pixels: int = 50
     grasps_per_object: int = 48
-    min_score: float = 0.02
+    extra_approaches_deg: tuple[float, ...] = (0.0, 35.0, -35.0)
+    min_score: float = 0.0
     observed_stride: int = 5
     depth_voxel_m: float = 0.004
     max_points_in_collision: int = 2
@@ -301,7 +306,8 @@ class ZeroGraspPolicy:
         # ---- decode
         t2 = time.perf_counter()
         cand = GraspCandidates.concatenate([
-            decode_grasps(p, T, k, cfg.grasps_per_object, cfg.min_score) for k, p in enumerate(preds)
+            decode_grasps(p, T, k, cfg.grasps_per_object, cfg.min_score, extra_approaches_deg=cfg.extra_approaches_deg)
+            for k, p in enumerate(preds)
         ])
         counts["decoded"] = len(cand)
         decoded_out = cand.subset(np.argsort(-cand.scores)[:50]).grasps()
@@ -315,9 +321,11 @@ class ZeroGraspPolicy:
         # ---- contact refinement
         if cfg.refine and len(cand):
             ref = refine_grasps(cand.positions_m, cand.rotations, cand.widths_m,
-                                [r["points_world_m"] for r in recons], cand.object_index, cfg.refinement)
+                                [r["points_world_m"] for r in recons], cand.object_index, cfg.refinement,
+                                object_normals=[r["normals_world"] for r in recons])
             cand.positions_m, cand.widths_m = ref.positions_m, ref.widths_m
-            for reason in ("empty", "too_wide"):
+            cand.scores = cand.scores * np.clip(np.nan_to_num(ref.quality, nan=0.0), 0.0, 1.0)
+            for reason in ("empty", "too_wide", "not_antipodal"):
                 reject(ref.reason == reason, reason)
             cand = cand.subset(ref.valid)
         cand.widths_m = np.minimum(cand.widths_m, 0.08)

@@ -66,3 +66,28 @@ def test_bad_inputs():
         refine_grasps(np.zeros((2, 3)), np.zeros((1, 3, 3)), [0.05, 0.05], np.zeros((5, 3)))
     with pytest.raises(ValueError, match="object_index"):
         refine_grasps(np.zeros((1, 3)), np.eye(3)[None], [0.05], [np.zeros((5, 3))], np.array([3]))
+
+
+def _box_normals(pts, lo, hi):
+    n = np.zeros_like(pts)
+    for axis in range(3):
+        n[np.isclose(pts[:, axis], lo[axis]), axis] = -1.0
+        n[np.isclose(pts[:, axis], hi[axis]), axis] = 1.0
+    return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
+def test_contact_quality_from_normals():
+    lo, hi = np.array([0.0, -0.02, -0.03]), np.array([0.01, 0.02, 0.03])
+    local = box_surface(lo, hi)
+    pts, nrm = _in_world(local), _box_normals(local, lo, hi) @ R.T
+    out = refine_grasps(P[None], R[None], [0.05], pts, object_normals=nrm)
+    assert out.valid[0] and out.quality[0] == pytest.approx(1.0, abs=1e-6)  # facing parallel faces
+    # a smaller box turned 50 deg about the approach: its faces meet the fingers at 50 / 40 deg
+    lo, hi = np.array([0.0, -0.01, -0.015]), np.array([0.01, 0.01, 0.015])
+    local = box_surface(lo, hi)
+    Rz = Rotation.from_euler("x", 50, degrees=True).as_matrix()
+    turned = _in_world(local @ Rz.T)
+    out = refine_grasps(P[None], R[None], [0.07], turned, object_normals=(_box_normals(local, lo, hi) @ Rz.T) @ R.T)
+    assert out.quality[0] == pytest.approx(np.cos(np.radians(50)), abs=0.02) and out.reason[0] == "not_antipodal"
+    out = refine_grasps(P[None], R[None], [0.07], turned)  # without normals: no quality test
+    assert np.isnan(out.quality[0])

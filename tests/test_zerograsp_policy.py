@@ -115,6 +115,8 @@ class StubNet:
 
 
 def _policy(**overrides):
+    overrides.setdefault("extra_approaches_deg", ())  # only the predicted approaches
+    overrides.setdefault("min_score", 0.01)  # only the four stub grasps (the other points score 0)
     return ZeroGraspPolicy(dataclasses.replace(ZeroGraspConfig(), **overrides), model=StubNet())
 
 
@@ -221,3 +223,24 @@ def test_shipped_weights_drive_the_policy_in_the_env(name):
     _, _, _, _, info = env.step(out.grasp.to_action())
     assert info["attempt"]["failure_reason"] != "invalid_action"
     env.close()
+
+
+def test_decoding_closes_along_the_normal_and_adds_downward_approaches():
+    from policy.grasp_decoding import decode_grasps
+
+    pred = _prediction(BOX_A, [GRASPS["good"]], 0)
+    R_cam_world = np.linalg.inv(T_CAM)[:3, :3]
+    pred["approach"][-1] = R_cam_world @ np.array([1.0, 0.0, 0.3]) / np.linalg.norm([1.0, 0.0, 0.3])  # sideways, tilted
+    c = decode_grasps(pred, T_CAM, 0, max_grasps=1, extra_approaches_deg=(0.0, 35.0, -35.0))
+    assert len(c) == 4
+    np.testing.assert_allclose(c.rotations[0, :, 0], [1.0, 0.0, 0.3] / np.linalg.norm([1.0, 0.0, 0.3]), atol=1e-6)
+    np.testing.assert_allclose(c.rotations[:, :, 1], np.tile([0.0, 1.0, 0.0], (4, 1)), atol=1e-6)  # -normal
+    np.testing.assert_allclose(np.einsum("gi,gi->g", c.rotations[:, :, 0], c.rotations[:, :, 1]), 0.0, atol=1e-6)
+    np.testing.assert_allclose(c.rotations[1, :, 0], DOWN, atol=1e-6)  # the most downward approach
+    assert c.rotations[2, :, 0] @ DOWN == pytest.approx(np.cos(np.radians(35)))
+    np.testing.assert_allclose(c.positions_m, np.tile([0.5, 0.0, 0.03], (4, 1)), atol=1e-6)  # contact centre
+    for R in c.rotations:
+        assert np.linalg.det(R) == pytest.approx(1.0)
+    pred["approach"][-1] = R_cam_world @ np.array([0.0, 1.0, 0.0])  # along the closing line: degenerate
+    c = decode_grasps(pred, T_CAM, 0, max_grasps=1)
+    np.testing.assert_allclose(c.rotations[0, :, 0], DOWN, atol=1e-6)  # replaced by the downward approach
