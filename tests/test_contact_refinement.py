@@ -87,7 +87,11 @@ def test_contact_quality_from_normals():
     local = box_surface(lo, hi)
     Rz = Rotation.from_euler("x", 50, degrees=True).as_matrix()
     turned = _in_world(local @ Rz.T)
-    out = refine_grasps(P[None], R[None], [0.07], turned, object_normals=(_box_normals(local, lo, hi) @ Rz.T) @ R.T)
+    turned_normals = (_box_normals(local, lo, hi) @ Rz.T) @ R.T
+    strict = ContactRefinementConfig(min_quality=0.7)
+    out = refine_grasps(P[None], R[None], [0.07], turned, config=strict, object_normals=turned_normals)
     assert out.quality[0] == pytest.approx(np.cos(np.radians(50)), abs=0.02) and out.reason[0] == "not_antipodal"
+    out = refine_grasps(P[None], R[None], [0.07], turned, object_normals=turned_normals)  # default 0.5
+    assert out.valid[0]
     out = refine_grasps(P[None], R[None], [0.07], turned)  # without normals: no quality test
     assert np.isnan(out.quality[0])
