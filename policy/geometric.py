@@ -56,6 +56,7 @@ import numpy as np
 from zerograsp_env.grasp import MAX_WIDTH_M, Grasp
 
 from .base import PolicyOutput, register_policy
+from .grasp_nms import grasp_nms
 from .gripper_collision import HandGeometry, check_grasps
 from .reachability import ReachabilityChecker
 
@@ -733,30 +734,12 @@ class GeometricPolicy:
         return score
 
     def _nms(self, pos, R, score):
-        """Indices of the grasps kept by greedy grasp-NMS, best first."""
+        """Indices of the grasps kept by greedy grasp-NMS among the best candidates, best first."""
         cfg = self.config
         order = np.argsort(-score, kind="stable")[: 3 * cfg.max_collision_checks]
-        p, Rm = pos[order], R[order]
-        near = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=2) < cfg.nms_distance_m
-        ii, jj = np.nonzero(np.triu(near, 1))
-        if len(ii):
-            tr = np.einsum("nij,nij->n", Rm[ii], Rm[jj])
-            flip = np.diag([1.0, -1.0, -1.0])
-            tr = np.maximum(tr, np.einsum("nij,nij->n", Rm[ii], Rm[jj] @ flip))
-            close = np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)) < np.radians(cfg.nms_angle_deg)
-            ii, jj = ii[close], jj[close]
-        suppressed = np.zeros(len(order), dtype=bool)
-        by_row = np.split(jj, np.searchsorted(ii, np.arange(1, len(order)))) if len(ii) else None
-        kept: list[int] = []
-        for i in range(len(order)):
-            if suppressed[i]:
-                continue
-            kept.append(int(order[i]))
-            if len(kept) >= cfg.max_collision_checks:
-                break
-            if by_row is not None:
-                suppressed[by_row[i]] = True
-        return np.asarray(kept, dtype=np.int64)
+        keep = grasp_nms(pos[order], R[order], score[order], translation_m=cfg.nms_distance_m,
+                         rotation_deg=cfg.nms_angle_deg, max_keep=cfg.max_collision_checks)
+        return order[keep]
 
     # --------------------------------------------------------------- collision
     def _collision_filter(self, pool, obstacles, view, rejected, counts):

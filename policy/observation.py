@@ -10,7 +10,7 @@ import numpy as np
 
 from zerograsp_env.camera import depth_to_points_camera
 
-__all__ = ["scene_from_observation"]
+__all__ = ["scene_from_arrays", "scene_from_observation"]
 
 
 def scene_from_observation(obs: dict, max_points: int = 2048, min_pixels: int = 50, seed: int = 0) -> dict:
@@ -23,20 +23,39 @@ def scene_from_observation(obs: dict, max_points: int = 2048, min_pixels: int = 
         seed: Seed of the subsampling.
 
     Returns:
-        ``{"depth", "segmentation", "intrinsics", "objects": [{"label", "partial_points" (P, 3),
-        "partial_colors" (P, 3) in [0, 1]}, ...]}``.
+        See :func:`scene_from_arrays`.
     """
-    depth = np.asarray(obs["depth"], dtype=np.float32)
-    seg = np.asarray(obs["segmentation"])
-    K = np.asarray(obs["intrinsics"], dtype=np.float64)
-    rng = np.random.default_rng(seed)
+    return scene_from_arrays(obs["rgb"], obs["depth"], obs["segmentation"], obs["intrinsics"],
+                             max_points, min_pixels, np.random.default_rng(seed))
+
+
+def scene_from_arrays(rgb: np.ndarray, depth_m: np.ndarray, masks: np.ndarray, intrinsics: np.ndarray,
+                      max_points: int, min_pixels: int, rng: np.random.Generator) -> dict:
+    """The network's scene dict from an RGB-D image and instance masks.
+
+    Args:
+        rgb: (H, W, 3) uint8 image.
+        depth_m: (H, W) z-depth [m], 0 = no measurement.
+        masks: (H, W) int instance labels, 0 = background.
+        intrinsics: (3, 3) pinhole intrinsics.
+        max_points: Each object's observed points are subsampled to at most this many.
+        min_pixels: Objects with fewer valid mask pixels are skipped.
+        rng: Generator of the subsampling (one draw per subsampled object, in label order).
+
+    Returns:
+        ``{"depth", "segmentation", "intrinsics", "objects": [{"label", "partial_points" (P, 3),
+        "partial_colors" (P, 3) in [0, 1]}, ...]}``, points in the camera frame [m].
+    """
+    depth = np.asarray(depth_m, dtype=np.float32)
+    seg = np.asarray(masks)
+    K = np.asarray(intrinsics, dtype=np.float64)
     objects = []
     for label in np.unique(seg[seg > 0]):
         mask = (seg == label) & (depth > 0)
         if mask.sum() < min_pixels:
             continue
         pts = depth_to_points_camera(depth, K, mask)
-        cols = np.asarray(obs["rgb"])[mask].astype(np.float32) / 255.0
+        cols = np.asarray(rgb)[mask].astype(np.float32) / 255.0
         if len(pts) > max_points:
             sel = np.sort(rng.choice(len(pts), max_points, replace=False))
             pts, cols = pts[sel], cols[sel]

@@ -41,7 +41,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from zerograsp_env.camera import depth_to_points_camera
 from zerograsp_env.errors import ZeroGraspError
@@ -53,6 +52,7 @@ from .contact_refinement import ContactRefinementConfig, refine_grasps
 from .grasp_decoding import GraspCandidates, decode_grasps
 from .grasp_nms import grasp_nms, rotation_angle_rad
 from .gripper_collision import check_grasps
+from .observation import scene_from_arrays
 from .reachability import ReachabilityChecker
 
 __all__ = ["COLLISION_MODES", "MASK_SOURCES", "ZeroGraspConfig", "ZeroGraspPolicy", "ZeroGraspPrediction"]
@@ -194,6 +194,8 @@ class ZeroGraspPolicy:
         self.config = config
         self.name = name
         if config.threads:
+            import torch
+
             torch.set_num_threads(int(config.threads))
         self.model = model if model is not None else load_model(config.weights or DEFAULT_WEIGHTS)
         self.model.eval()
@@ -221,21 +223,6 @@ class ZeroGraspPolicy:
 
         return segment_instances(depth, K, cam_to_world, rgb=rgb)
 
-    def _scene(self, rgb, depth, K, seg, rng) -> dict:
-        cfg = self.config
-        objects = []
-        for label in np.unique(seg[seg > 0]):
-            mask = (seg == label) & (depth > 0)
-            if mask.sum() < cfg.min_object_pixels:
-                continue
-            pts = depth_to_points_camera(depth, K, mask)
-            cols = np.asarray(rgb)[mask].astype(np.float32) / 255.0
-            if len(pts) > cfg.max_points_per_object:
-                sel = np.sort(rng.choice(len(pts), cfg.max_points_per_object, replace=False))
-                pts, cols = pts[sel], cols[sel]
-            objects.append({"label": int(label), "partial_points": pts.astype(np.float32), "partial_colors": cols})
-        return {"depth": depth, "segmentation": seg, "intrinsics": K, "objects": objects}
-
     # ----------------------------------------------------------------- predict
     def predict(
         self,
@@ -259,6 +246,8 @@ class ZeroGraspPolicy:
             ValueError: Arrays of the wrong shape (expected vs found in the message).
             ZeroGraspError: ``masks="sim"`` without masks.
         """
+        import torch
+
         from policy.model import build_batch
 
         cfg = self.config
@@ -278,7 +267,7 @@ class ZeroGraspPolicy:
         timings["masks_s"] = time.perf_counter() - t0
         key = zlib.crc32(depth.tobytes())
         rng = np.random.default_rng([self._seed, key])
-        scene = self._scene(rgb, depth, K, seg, rng)
+        scene = scene_from_arrays(rgb, depth, seg, K, cfg.max_points_per_object, cfg.min_object_pixels, rng)
         counts["objects"] = len(scene["objects"])
         empty = ZeroGraspPrediction(np.zeros((0, 17)), [], np.zeros(0, np.int64), [], seg, timings=timings, counts=counts)
         if not scene["objects"]:
@@ -338,18 +327,19 @@ class ZeroGraspPolicy:
         obj_or_high = (seg[depth > 0] > 0) | (observed[:, 2] > cfg.table_height_m + 0.01)
         observed = observed[obj_or_high]
 
-        def obstacles_for(shapes: list[np.ndarray]) -> np.ndarray:
+        def check(c: GraspCandidates, shapes: list[np.ndarray]):
+            """Hand boxes (opened by the executor's margin) against ``shapes`` + observed points."""
             if cfg.collision == "depth":
-                return _voxel_down(observed, cfg.depth_voxel_m)
-            return np.concatenate([*shapes, observed[:: cfg.observed_stride]])
+                obstacles = _voxel_down(observed, cfg.depth_voxel_m)
+            else:
+                obstacles = np.concatenate([*shapes, observed[:: cfg.observed_stride]])
+            return check_grasps(c.positions_m, c.rotations, np.minimum(c.widths_m + self._exec.open_margin_m, 0.08),
+                                obstacles, table_height_m=cfg.table_height_m,
+                                max_points_in_collision=cfg.max_points_in_collision,
+                                min_points_between_fingers=cfg.min_points_between_fingers)
 
         if cfg.collision != "none" and len(cand):
-            opening = np.minimum(cand.widths_m + self._exec.open_margin_m, 0.08)
-            res = check_grasps(cand.positions_m, cand.rotations, opening,
-                               obstacles_for([r["points_world_m"] for r in recons]),
-                               table_height_m=cfg.table_height_m,
-                               max_points_in_collision=cfg.max_points_in_collision,
-                               min_points_between_fingers=cfg.min_points_between_fingers)
+            res = check(cand, [r["points_world_m"] for r in recons])
             reject(res.collides, "collision")
             reject(~res.collides & res.empty, "empty")
             cand = cand.subset(~res.collides & ~res.empty)
@@ -360,14 +350,9 @@ class ZeroGraspPolicy:
         if samples and len(cand):
             order = np.argsort(-cand.scores, kind="stable")[: 3 * cfg.max_ranked]
             cand = cand.subset(order)
-            opening = np.minimum(cand.widths_m + self._exec.open_margin_m, 0.08)
             ok = np.zeros(len(cand))
             for s in samples:
-                shapes = [_to_world(p["points_m"], T) for p in s]
-                res = check_grasps(cand.positions_m, cand.rotations, opening, obstacles_for(shapes),
-                                   table_height_m=cfg.table_height_m,
-                                   max_points_in_collision=cfg.max_points_in_collision,
-                                   min_points_between_fingers=cfg.min_points_between_fingers)
+                res = check(cand, [_to_world(p["points_m"], T) for p in s])
                 ok += ~res.collides & ~res.empty
             stability = ok / len(samples)
             cand.scores = cand.scores * (1.0 - cfg.stability_weight + cfg.stability_weight * stability)

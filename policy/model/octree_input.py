@@ -158,7 +158,8 @@ def estimate_normals(points_m: torch.Tensor, k: int) -> torch.Tensor:
     if n_pts < 3:
         return F.normalize(-p, dim=1).float()
     k = min(k, n_pts)
-    _, nn_idx = cKDTree(p.numpy()).query(p.numpy(), k=k)
+    pts = p.numpy()
+    _, nn_idx = cKDTree(pts).query(pts, k=k)
     nb = p[torch.from_numpy(np.asarray(nn_idx, dtype=np.int64).reshape(n_pts, k))]  # (P, k, 3)
     nb = nb - nb.mean(1, keepdim=True)
     _, vecs = torch.linalg.eigh(nb.transpose(1, 2) @ nb)  # ascending eigenvalues
