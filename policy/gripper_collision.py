@@ -18,9 +18,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
-__all__ = ["HandGeometry", "CollisionResult", "check_grasps"]
+__all__ = ["BackoffResult", "CollisionResult", "HandGeometry", "check_grasps", "deepest_free_backoff"]
 
 
 @dataclass(frozen=True)
@@ -115,7 +114,6 @@ def check_grasps(
     pts = np.asarray(points_world_m, dtype=float).reshape(-1, 3)
     if len(R) != len(P):
         raise ValueError(f"rotations: expected ({len(P)}, 3, 3), found {np.shape(rotations_world)}")
-    collided_sets: dict[int, set[int]] = {}
     G = len(P)
     n_coll = np.zeros(G, dtype=np.int64)
     n_between = np.zeros(G, dtype=np.int64)
@@ -123,32 +121,8 @@ def check_grasps(
     if G == 0:
         return CollisionResult(below.copy(), n_coll, n_between, below.copy())
     boxes = np.stack([hand.boxes(w) for w in W])  # (G, 4, 2, 3) [min, max] in the gripper frame
-    region = boxes[:, 0].copy()  # closing region: the finger box moved between the fingers
-    region[:, 0, 1], region[:, 1, 1] = -W / 2, W / 2
-    all_boxes = np.concatenate([boxes, region[:, None]], axis=1)  # (G, 5, 2, 3)
     if len(pts):
-        # Candidate points per box from a KD-tree ball around the box centre, then the exact
-        # box test on those few points only: O(G log N) instead of O(G N).
-        tree = cKDTree(pts)
-        centers_local = all_boxes.mean(axis=2)  # (G, 5, 3)
-        radii = 0.5 * np.linalg.norm(all_boxes[:, :, 1] - all_boxes[:, :, 0], axis=-1)  # (G, 5)
-        centers_world = np.einsum("gij,gbj->gbi", R, centers_local) + P[:, None, :]
-        for b in range(5):
-            balls = tree.query_ball_point(centers_world[:, b], radii[:, b] + 1e-9)
-            for g, idx in enumerate(balls):
-                if not idx:
-                    continue
-                q = (pts[idx] - P[g]) @ R[g]  # (k, 3) in the gripper frame
-                lo, hi = all_boxes[g, b]
-                inside = np.all((q >= lo) & (q <= hi), axis=1)
-                if b < 4:
-                    if inside.any():
-                        _mark(collided_sets, g, np.asarray(idx)[inside])
-                else:
-                    # strictly between the pads along the closing axis
-                    n_between[g] = int((inside & (np.abs(q[:, 1]) < W[g] / 2)).sum())
-        for g, hit in collided_sets.items():
-            n_coll[g] = len(hit)
+        n_coll, n_between = _count_points_in_hand(P, R, W, pts, hand)
     if table_height_m is not None:
         corners = _box_corners(boxes)  # (G, 32, 3) in the gripper frame
         z = np.einsum("gk,gck->gc", R[:, 2, :], corners) + P[:, None, 2]
@@ -157,9 +131,104 @@ def check_grasps(
     return CollisionResult(collides, n_coll, n_between, n_between < min_points_between_fingers)
 
 
-def _mark(sets: dict[int, set[int]], g: int, idx: np.ndarray) -> None:
-    """Add point indices to grasp ``g``'s set (a point inside two boxes counts once)."""
-    sets.setdefault(g, set()).update(idx.tolist())
+@dataclass(frozen=True)
+class BackoffResult:
+    """Outcome of :func:`deepest_free_backoff`, each of shape (G,).
+
+    Attributes:
+        free: A collision-free, non-empty TCP was found.
+        backoff_m: The offset back along the approach of that TCP (0 where not free) [m].
+        collides: At the last offset tried, the hand still collides.
+        empty: At the last offset tried, the grasp is collision-free but empty.
+    """
+
+    free: np.ndarray
+    backoff_m: np.ndarray
+    collides: np.ndarray
+    empty: np.ndarray
+
+
+def deepest_free_backoff(
+    positions_world_m: np.ndarray,
+    rotations_world: np.ndarray,
+    widths_m: np.ndarray,
+    points_world_m: np.ndarray,
+    backoffs_m: tuple[float, ...] = (0.0, 0.01, 0.02),
+    **check_kwargs,
+) -> BackoffResult:
+    """For every grasp, the first offset in ``backoffs_m`` at which :func:`check_grasps` passes.
+
+    The TCP moves back along the approach (the gripper x axis) by each offset in turn; a grasp
+    is free at the first offset where the hand neither collides (points, table) nor closes on
+    fewer than ``min_points_between_fingers`` points. This rescues grasps that dip into the
+    table or touch a tall neighbour with the palm while the pads still hold the object.
+
+    Args:
+        positions_world_m, rotations_world, widths_m, points_world_m: As for
+            :func:`check_grasps`.
+        backoffs_m: Offsets tried in order, usually increasing from 0 [m].
+        **check_kwargs: Passed on to :func:`check_grasps`.
+    """
+    P = np.asarray(positions_world_m, dtype=float).reshape(-1, 3)
+    R = np.asarray(rotations_world, dtype=float).reshape(-1, 3, 3)
+    W = np.broadcast_to(np.asarray(widths_m, dtype=float), (len(P),))
+    if not len(backoffs_m):
+        raise ValueError("backoffs_m: expected at least one offset")
+    free = np.zeros(len(P), dtype=bool)
+    backoff = np.zeros(len(P))
+    collides = np.zeros(len(P), dtype=bool)
+    empty = np.zeros(len(P), dtype=bool)
+    for s in backoffs_m:
+        todo = np.flatnonzero(~free)
+        if not len(todo):
+            break
+        res = check_grasps(P[todo] - s * R[todo, :, 0], R[todo], W[todo], points_world_m, **check_kwargs)
+        ok = ~res.collides & ~res.empty
+        free[todo[ok]] = True
+        backoff[todo[ok]] = s
+        collides[todo] = res.collides
+        empty[todo] = ~res.collides & res.empty
+    return BackoffResult(free, backoff, collides & ~free, empty & ~free)
+
+
+def _count_points_in_hand(
+    P: np.ndarray, R: np.ndarray, W: np.ndarray, pts: np.ndarray, hand: HandGeometry, max_pairs: int = 2_000_000
+) -> tuple[np.ndarray, np.ndarray]:
+    """Points inside the hand boxes (a point in two boxes counts once) and between the pads.
+
+    Dense and vectorised: every point is moved into every grasp frame (torch, float32, in
+    chunks of at most ``max_pairs`` grasp-point pairs), then tested against the boxes of
+    :meth:`HandGeometry.boxes` with the same inclusive bounds; the closing region is the finger
+    box moved between the fingers, strictly inside ``|y| < w / 2``.
+
+    Returns:
+        ``(points_in_collision, points_between_fingers)``, each (G,) int64.
+    """
+    import torch
+
+    tip = hand.pad_half_length_m
+    base = tip - hand.finger_length_m
+    palm_back = base - hand.palm_depth_m
+    h, t = hand.finger_height_m / 2, hand.finger_thickness_m
+    ww = hand.wrist_half_width_m
+    pts_t = torch.from_numpy(np.ascontiguousarray(pts, dtype=np.float32))
+    n_coll = np.zeros(len(P), dtype=np.int64)
+    n_between = np.zeros(len(P), dtype=np.int64)
+    chunk = max(1, max_pairs // len(pts))
+    with torch.no_grad():
+        for s in range(0, len(P), chunk):
+            Rg = torch.from_numpy(np.ascontiguousarray(R[s : s + chunk], dtype=np.float32))
+            Pg = torch.from_numpy(np.ascontiguousarray(P[s : s + chunk], dtype=np.float32))
+            half_w = torch.from_numpy(np.ascontiguousarray(W[s : s + chunk] / 2, dtype=np.float32))[:, None]
+            q = torch.einsum("nk,gkj->gnj", pts_t, Rg) - torch.einsum("gk,gkj->gj", Pg, Rg)[:, None]
+            qx, ay, az = q[..., 0], q[..., 1].abs(), q[..., 2].abs()
+            finger_slab = (qx >= base) & (qx <= tip) & (az <= h)
+            fingers = finger_slab & (ay >= half_w) & (ay <= half_w + t)
+            palm = (qx >= palm_back) & (qx <= base) & (ay <= hand.palm_width_m / 2) & (az <= hand.palm_height_m / 2)
+            wrist = (qx >= palm_back - hand.wrist_length_m) & (qx <= palm_back) & (ay <= ww) & (az <= ww)
+            n_coll[s : s + chunk] = (fingers | palm | wrist).sum(dim=1).numpy()
+            n_between[s : s + chunk] = (finger_slab & (ay < half_w)).sum(dim=1).numpy()
+    return n_coll, n_between
 
 
 def _box_corners(boxes: np.ndarray) -> np.ndarray:

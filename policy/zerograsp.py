@@ -51,7 +51,7 @@ from .base import PolicyOutput, fallback_grasp, register_policy
 from .contact_refinement import ContactRefinementConfig, refine_grasps
 from .grasp_decoding import GraspCandidates, decode_grasps
 from .grasp_nms import grasp_nms, rotation_angle_rad
-from .gripper_collision import check_grasps
+from .gripper_collision import deepest_free_backoff
 from .observation import scene_from_arrays
 from .reachability import ReachabilityChecker
 
@@ -73,7 +73,7 @@ class ZeroGraspConfig:
         collision: ``"reconstruction"`` (+ subsampled observed points), ``"depth"`` (observed
             points only) or ``"none"``.
         num_shape_samples: Extra CVAE shape samples for the stability score (0: off; ignored
-            by networks without a CVAE).
+            by networks without a CVAE, and unless ``collision="reconstruction"``).
         stability_weight: ``w`` of the stability factor.
         max_points_per_object: Observed points per object fed to the network (subsampled).
         min_object_pixels: Smaller masks are ignored.
@@ -82,6 +82,10 @@ class ZeroGraspConfig:
             :func:`policy.grasp_decoding.decode_grasps`).
         min_score: Decoded grasps scoring below this are dropped.
         observed_stride: Every n-th observed point joins the reconstruction as obstacle.
+        collision_backoffs_m: TCP offsets back along the approach tried, in order, for a
+            colliding grasp; the first collision-free one with the object still between the
+            pads is kept (table dips, palm on a tall neighbour) [m].
+        backoff_penalty_per_m: Score factor ``1 - penalty * backoff`` (deeper is better).
         depth_voxel_m: Voxel size of the observed obstacle cloud with ``collision="depth"``.
         max_points_in_collision: Obstacle points tolerated inside the hand boxes.
         min_points_between_fingers: Fewer points between the fingers = empty grasp.
@@ -108,6 +112,8 @@ class ZeroGraspConfig:
     extra_approaches_deg: tuple[float, ...] = (0.0, 35.0, -35.0)
     min_score: float = 0.0
     observed_stride: int = 5
+    collision_backoffs_m: tuple[float, ...] = (0.0, 0.005, 0.01)
+    backoff_penalty_per_m: float = 20.0
     depth_voxel_m: float = 0.004
     max_points_in_collision: int = 2
     min_points_between_fingers: int = 10
@@ -327,33 +333,38 @@ class ZeroGraspPolicy:
         obj_or_high = (seg[depth > 0] > 0) | (observed[:, 2] > cfg.table_height_m + 0.01)
         observed = observed[obj_or_high]
 
-        def check(c: GraspCandidates, shapes: list[np.ndarray]):
+        def check(c: GraspCandidates, shapes: list[np.ndarray], backoffs_m=(0.0,)):
             """Hand boxes (opened by the executor's margin) against ``shapes`` + observed points."""
             if cfg.collision == "depth":
                 obstacles = _voxel_down(observed, cfg.depth_voxel_m)
             else:
                 obstacles = np.concatenate([*shapes, observed[:: cfg.observed_stride]])
-            return check_grasps(c.positions_m, c.rotations, np.minimum(c.widths_m + self._exec.open_margin_m, 0.08),
-                                obstacles, table_height_m=cfg.table_height_m,
-                                max_points_in_collision=cfg.max_points_in_collision,
-                                min_points_between_fingers=cfg.min_points_between_fingers)
+            return deepest_free_backoff(
+                c.positions_m, c.rotations, np.minimum(c.widths_m + self._exec.open_margin_m, 0.08), obstacles,
+                backoffs_m, table_height_m=cfg.table_height_m, max_points_in_collision=cfg.max_points_in_collision,
+                min_points_between_fingers=cfg.min_points_between_fingers)
 
         if cfg.collision != "none" and len(cand):
-            res = check(cand, [r["points_world_m"] for r in recons])
+            # Deepest collision-free TCP per candidate: back off along the approach until the
+            # hand clears the scene and the table, as long as the object stays between the pads.
+            res = check(cand, [r["points_world_m"] for r in recons], cfg.collision_backoffs_m)
             reject(res.collides, "collision")
-            reject(~res.collides & res.empty, "empty")
-            cand = cand.subset(~res.collides & ~res.empty)
+            reject(res.empty, "empty")
+            cand.positions_m = cand.positions_m - res.backoff_m[:, None] * cand.rotations[:, :, 0]
+            cand.scores = cand.scores * (1.0 - cfg.backoff_penalty_per_m * res.backoff_m)
+            counts["backed_off"] = int(np.sum(res.free & (res.backoff_m > 0)))
+            cand = cand.subset(res.free)
         timings["collision_s"] = time.perf_counter() - t3
 
         # ---- stability over shape samples
         t4 = time.perf_counter()
-        if samples and len(cand):
+        if samples and len(cand) and cfg.collision == "reconstruction":
             order = np.argsort(-cand.scores, kind="stable")[: 3 * cfg.max_ranked]
             cand = cand.subset(order)
             ok = np.zeros(len(cand))
             for s in samples:
                 res = check(cand, [_to_world(p["points_m"], T) for p in s])
-                ok += ~res.collides & ~res.empty
+                ok += res.free
             stability = ok / len(samples)
             cand.scores = cand.scores * (1.0 - cfg.stability_weight + cfg.stability_weight * stability)
             counts["unstable"] = int(np.sum(stability < 1.0))
