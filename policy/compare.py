@@ -46,6 +46,7 @@ __all__ = [
     "check_policies",
     "compare",
     "format_markdown_table",
+    "known_graspable",
     "library_key",
     "main",
     "prepare_library_split",
@@ -89,6 +90,8 @@ class CompareConfig:
         depth_noise: Stereo-like depth noise in the observations.
         width, height: Camera image size [px].
         force: Re-run policies whose ``<out>/<policy>.json`` already matches this config.
+        labels: Dataset folder with the objects' label records (``objects/<name>.npz``); adds
+            the columns over *known graspable* objects (see :func:`known_graspable`).
     """
 
     policies: tuple[str, ...] = DEFAULT_POLICIES
@@ -104,6 +107,7 @@ class CompareConfig:
     width: int = 640
     height: int = 480
     force: bool = False
+    labels: str | None = None
 
 
 # --------------------------------------------------------------------------------------------
@@ -337,6 +341,9 @@ def compare(cfg: CompareConfig, command: str | None = None, progress: bool = Tru
     if cfg.workers < 1:
         raise ZeroGraspError(f"workers must be >= 1, got {cfg.workers}")
     _check_objects(cfg.objects)
+    if cfg.labels and not (Path(cfg.labels) / "objects").is_dir():
+        raise ZeroGraspError(f"--labels: {cfg.labels} has no objects/ folder of label records (a dataset folder "
+                             f"written by python -m policy.data.generate)")
     t0 = time.perf_counter()
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -356,12 +363,17 @@ def compare(cfg: CompareConfig, command: str | None = None, progress: bool = Tru
                 file=sys.stderr,
                 flush=True,
             )
+    graspable = None
+    if cfg.labels:
+        eval_cfg = _eval_config(cfg, cfg.policies[0], object_dir, object_scale)
+        graspable = known_graspable(_graspability(eval_cfg, objects, cfg, out / "graspability.json", progress), summaries)
     result = {
         "format": _FORMAT,
         "command": command or _command_for(cfg),
         "config": dataclasses.asdict(cfg),
         "objects": objects,
-        "rows": table_rows(summaries),
+        "rows": table_rows(summaries, graspable),
+        "graspable": None if graspable is None else sorted([s, n] for (s, n), ok in graspable.items() if ok),
         "summaries": summaries,
         "reused": reused,
         "wall_time_s": round(time.perf_counter() - t0, 2),
@@ -370,6 +382,43 @@ def compare(cfg: CompareConfig, command: str | None = None, progress: bool = Tru
     (out / "comparison.md").write_text(format_markdown(result))
     plot_comparison(result, out / "comparison.png")
     return result
+
+
+def _graspability(eval_cfg: EvalConfig, objects: dict, cfg: CompareConfig, path: Path, progress: bool) -> dict:
+    """:func:`policy.graspability.graspability_for_scenes` of the scenes, reused from ``path``."""
+    from .graspability import GraspabilityConfig, graspability_for_scenes
+
+    key = json.loads(json.dumps({
+        "scenes": [eval_cfg.seed, eval_cfg.scenes, list(eval_cfg.objects_per_scene), eval_cfg.width, eval_cfg.height],
+        "objects": objects, "labels": str(cfg.labels), "test": dataclasses.asdict(GraspabilityConfig()),
+    }))
+    if path.is_file() and not cfg.force:
+        try:
+            saved = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError):
+            saved = None
+        if saved and saved.get("key") == key:
+            return saved["result"]
+    result = graspability_for_scenes(eval_cfg, cfg.labels, progress=progress)
+    path.write_text(json.dumps({"key": key, "result": result}, indent=1))
+    return result
+
+
+def known_graspable(graspability: dict, summaries: dict[str, dict]) -> dict[tuple[int, str], bool]:
+    """Objects known to be graspable: ``{(scene, name): bool}`` for every object of the scenes.
+
+    Known graspable = a physics-verified label grasp is free and reachable at the start of the
+    scene (:mod:`policy.graspability`), or some policy of this comparison put the object in the
+    bin. The label test alone misses objects (only a few hundred label grasps per object are
+    physics-verified, sampled without the table), hence the union; objects outside the set are
+    the ones that neither the labels nor any policy could pick.
+    """
+    known = {(s["scene"], o["name"]): bool(o["graspable"]) for s in graspability["scenes"] for o in s["objects"]}
+    for summary in summaries.values():
+        for o in summary["objects"]:
+            key = (o["scene"], o["name"])
+            known[key] = known.get(key, False) or bool(o["success"])
+    return known
 
 
 # --------------------------------------------------------------------------------------------
@@ -385,15 +434,27 @@ def _round(value, digits: int):
     return None if value is None else round(float(value), digits)
 
 
-def table_rows(summaries: dict[str, dict]) -> list[dict]:
+def table_rows(summaries: dict[str, dict], graspable: dict[tuple[int, str], bool] | None = None) -> list[dict]:
     """One row per policy with the numbers exactly as the table shows them.
 
     Keys: policy, objects, success_pct, first_attempt_pct (1 decimal), mean_attempts
     (2 decimals), policy_s_median, policy_s_mean (3 decimals, None if no attempt),
-    top_failures (the 3 most frequent failure reasons with counts), failure_reason_counts.
+    top_failures (the 3 most frequent failure reasons with counts), failure_reason_counts;
+    with ``graspable`` (:func:`known_graspable`) also graspable_objects,
+    graspable_success_pct and graspable_first_attempt_pct over the known graspable objects.
     """
     rows = []
     for policy, s in summaries.items():
+        extra = {}
+        if graspable is not None:
+            sel = [o for o in s["objects"] if graspable.get((o["scene"], o["name"]), False)]
+            n = max(1, len(sel))
+            extra = {
+                "graspable_objects": len(sel),
+                "graspable_success_pct": round(100 * sum(bool(o["success"]) for o in sel) / n, 1),
+                "graspable_first_attempt_pct": round(
+                    100 * sum(bool(o["success"]) and o["attempts"] == 1 for o in sel) / n, 1),
+            }
         rows.append(
             {
                 "policy": policy,
@@ -405,6 +466,7 @@ def table_rows(summaries: dict[str, dict]) -> list[dict]:
                 "policy_s_mean": _round(s.get("policy_time_per_attempt_mean_s"), 3),
                 "top_failures": _top_failures(s.get("failure_reason_counts", {})),
                 "failure_reason_counts": dict(s.get("failure_reason_counts", {})),
+                **extra,
             }
         )
     return rows
@@ -416,10 +478,17 @@ def _fmt_s(value) -> str:
 
 def format_markdown_table(rows: list[dict]) -> str:
     """The comparison table as Markdown (one row per policy)."""
-    lines = [_TABLE_HEADER, "|---|---|---|---|---|---|---|"]
+    graspable = bool(rows) and "graspable_objects" in rows[0]
+    header, rule = _TABLE_HEADER, "|---|---|---|---|---|---|---|"
+    if graspable:
+        header = header.replace("| mean attempts", "| known graspable: objects / success % / first-attempt % | mean attempts")
+        rule += "---|"
+    lines = [header, rule]
     for r in rows:
+        g = (f"{r['graspable_objects']} / {r['graspable_success_pct']:.1f} / {r['graspable_first_attempt_pct']:.1f} | "
+             if graspable else "")
         lines.append(
-            f"| `{r['policy']}` | {r['objects']} | {r['success_pct']:.1f} | {r['first_attempt_pct']:.1f} | "
+            f"| `{r['policy']}` | {r['objects']} | {r['success_pct']:.1f} | {r['first_attempt_pct']:.1f} | {g}"
             f"{r['mean_attempts']:.2f} | {_fmt_s(r['policy_s_median'])} / {_fmt_s(r['policy_s_mean'])} | "
             f"{r['top_failures']} |"
         )
@@ -450,7 +519,10 @@ def format_markdown(result: dict) -> str:
         "",
         ("Success = the object ends in the drop bin. Mean attempts count objects that reached the bin "
         "without an attempt of their own as 0. Policy time = wall time of `policy.act` per attempt. "
-        "Failure reasons count failed attempts, plus objects that left the pick area."),
+        "Failure reasons count failed attempts, plus objects that left the pick area."
+        + (" Known graspable = a physics-verified label grasp is collision-free and reachable at the start "
+           "of the scene (`python -m policy.graspability`, labels from `" + str(cfg.get("labels")) + "`), or some "
+           "policy of this table picked the object." if cfg.get("labels") else "")),
         "",
         "Command:",
         "",
@@ -481,9 +553,14 @@ def plot_comparison(result: dict, path: str | Path) -> Path:
     rows = result["rows"]
     names = [r["policy"] for r in rows]
     x = np.arange(len(rows))
-    w = 0.38
+    graspable = bool(rows) and "graspable_objects" in rows[0]
+    w = 0.27 if graspable else 0.38
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(max(9.0, 1.6 * len(rows) + 5.0), 4.2), constrained_layout=True)
-    for offset, key, label in ((-w / 2, "success_pct", "success"), (w / 2, "first_attempt_pct", "first attempt")):
+    series = [("success_pct", "success"), ("first_attempt_pct", "first attempt")]
+    if graspable:
+        series.append(("graspable_success_pct", f"success, known graspable ({rows[0]['graspable_objects']})"))
+    for j, (key, label) in enumerate(series):
+        offset = (j - (len(series) - 1) / 2) * w
         values = [r[key] for r in rows]
         bars = ax1.bar(x + offset, values, w, label=label)
         ax1.bar_label(bars, fmt="%.0f", fontsize=8)
@@ -521,6 +598,8 @@ def _command_for(cfg: CompareConfig) -> str:
     ]
     if cfg.depth_noise:
         argv.append("--depth-noise")
+    if cfg.labels:
+        argv += ["--labels", cfg.labels]
     return "python -m policy.compare " + shlex.join(argv)
 
 
@@ -549,6 +628,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--depth-noise", action="store_true", help="stereo-like depth noise")
     p.add_argument("--width", type=int, default=CompareConfig.width)
     p.add_argument("--height", type=int, default=CompareConfig.height)
+    p.add_argument("--labels", default=None,
+                   help="dataset folder with objects/<name>.npz: add the known-graspable columns")
     p.add_argument("--force", action="store_true", help="re-run policies whose JSON already matches")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     return p
@@ -571,6 +652,7 @@ def main(argv: list[str] | None = None) -> int:
         width=args.width,
         height=args.height,
         force=args.force,
+        labels=args.labels,
     )
     command = "python -m policy.compare " + shlex.join(argv) if argv else "python -m policy.compare"
     try:

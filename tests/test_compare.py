@@ -127,3 +127,37 @@ def test_library_split_export_is_cached(tmp_path, monkeypatch):
     assert [p.name for p in first.parent.iterdir() if p.name.startswith(".tmp")] == []
     assert library_key(tiny) != library_key(LibraryConfig(num_objects=4, families=("can",)))
     assert library_key(tiny) == library_key(LibraryConfig(num_objects=3, families=("can",)))
+
+
+def _summary(objects):
+    return {"num_objects": len(objects), "success_rate": 0.0, "first_attempt_success_rate": 0.0, "mean_attempts": 1.0,
+            "objects": objects}
+
+
+def test_known_graspable_columns_count_label_graspable_or_picked_objects():
+    from policy.compare import format_markdown_table, known_graspable, table_rows
+
+    grasp = {"scenes": [{"scene": 0, "objects": [{"name": "a", "graspable": True}, {"name": "b", "graspable": False},
+                                                 {"name": "c", "graspable": False}]}]}
+    summaries = {
+        "p": _summary([{"scene": 0, "name": "a", "success": True, "attempts": 1},
+                       {"scene": 0, "name": "b", "success": False, "attempts": 3},
+                       {"scene": 0, "name": "c", "success": False, "attempts": 3}]),
+        "q": _summary([{"scene": 0, "name": "a", "success": True, "attempts": 2},
+                       {"scene": 0, "name": "b", "success": True, "attempts": 1},
+                       {"scene": 0, "name": "c", "success": False, "attempts": 3}]),
+    }
+    known = known_graspable(grasp, summaries)
+    assert known == {(0, "a"): True, (0, "b"): True, (0, "c"): False}  # b: not by the labels, but q picked it
+    rows = {r["policy"]: r for r in table_rows(summaries, known)}
+    assert rows["p"]["graspable_objects"] == 2
+    assert rows["p"]["graspable_success_pct"] == 50.0 and rows["p"]["graspable_first_attempt_pct"] == 50.0
+    assert rows["q"]["graspable_success_pct"] == 100.0 and rows["q"]["graspable_first_attempt_pct"] == 50.0
+    md = format_markdown_table(list(rows.values()))
+    assert "known graspable" in md.splitlines()[0] and "| 2 / 50.0 / 50.0 |" in md
+    assert "graspable_objects" not in table_rows(summaries)[0]  # no labels: no columns
+
+
+def test_labels_folder_without_records_is_rejected_before_any_work(tmp_path):
+    with pytest.raises(ZeroGraspError, match="objects/"):
+        compare(CompareConfig(policies=("geometric",), objects="builtin", labels=str(tmp_path), out=str(tmp_path)))

@@ -142,12 +142,21 @@ def _run_scene_job(args) -> dict:
         recorder.close()
 
 
+def _limit_threads(threads: int) -> None:
+    """Worker initializer: ``threads`` BLAS / torch threads per process (no oversubscription)."""
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ[var] = str(threads)
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(threads)
+
+
 def evaluate(cfg: EvalConfig, workers: int = 1, record: str | None = None, progress: bool = True) -> dict:
     """Run ``cfg.scenes`` scenes and summarise them (see :func:`summarize`).
 
     With ``record``, a serial run writes one recording with every scene on one timeline; with
     ``workers > 1`` each scene is recorded in its own process and the files are merged into
-    ``record`` (one recording per scene inside the file).
+    ``record`` (one recording per scene inside the file). Worker processes share the CPU
+    cores: each gets ``cores // workers`` (at least 1) BLAS / torch threads.
     """
     from tqdm import tqdm
 
@@ -176,7 +185,9 @@ def evaluate(cfg: EvalConfig, workers: int = 1, record: str | None = None, progr
             import multiprocessing as mp
             from concurrent.futures import ProcessPoolExecutor
 
-            with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+            threads = max(1, (os.cpu_count() or 1) // workers)
+            with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                                     initializer=_limit_threads, initargs=(threads,)) as pool:
                 for res in pool.map(_run_scene_job, jobs):
                     results.append(res)
                     bar.update()

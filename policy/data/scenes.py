@@ -16,6 +16,7 @@ import mujoco
 import numpy as np
 from scipy.spatial import cKDTree
 
+from policy.gripper_collision import check_grasps
 from zerograsp_env.camera import (
     CameraConfig,
     CameraRenderer,
@@ -29,11 +30,9 @@ from zerograsp_env.objects import ObjectAsset
 from zerograsp_env.scene import CAMERA_NAME, CellLayout
 from zerograsp_env.simulation import CellSimulation
 
-from policy.gripper_collision import check_grasps
-
 from .object_labels import GraspSet
 
-__all__ = ["SceneConfig", "POINT_LABEL_FIELDS", "render_scene", "scene_grasp_labels"]
+__all__ = ["POINT_LABEL_FIELDS", "SceneConfig", "grasp_set_from_record", "render_scene", "scene_grasp_labels"]
 
 #: Columns of the per-point grasp label (N, 11) float32 of every object.
 POINT_LABEL_FIELDS = (
@@ -161,7 +160,7 @@ def scene_grasp_labels(
     world_pts = [objects[k]["points_m"][::4] @ poses[k][:3, :3].T + poses[k][:3, 3] for k in range(n)]
     valid_index, point_labels, rows = [], [], []
     for k in range(n):
-        gs = _grasp_set(objects[k])
+        gs = grasp_set_from_record(objects[k])
         ok = (gs.physics_ok == 1) & bool(placed[k])
         idx = np.nonzero(ok)[0]
         if len(idx):
@@ -183,7 +182,8 @@ def scene_grasp_labels(
     }
 
 
-def _grasp_set(obj: dict) -> GraspSet:
+def grasp_set_from_record(obj: dict) -> GraspSet:
+    """The stored label grasps of an object record (``grasp_*`` arrays, object frame)."""
     return GraspSet(
         obj["grasp_centers_m"], obj["grasp_rotations"], obj["grasp_widths_m"], obj["grasp_depths_m"],
         obj["grasp_quality"], obj["grasp_min_friction"], obj["grasp_point_index"], obj["grasp_physics_ok"],
