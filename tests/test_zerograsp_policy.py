@@ -244,3 +244,35 @@ def test_decoding_closes_along_the_normal_and_adds_downward_approaches():
     pred["approach"][-1] = R_cam_world @ np.array([0.0, 1.0, 0.0])  # along the closing line: degenerate
     c = decode_grasps(pred, T_CAM, 0, max_grasps=1)
     np.testing.assert_allclose(c.rotations[0, :, 0], DOWN, atol=1e-6)  # replaced by the downward approach
+
+
+def test_no_collision_ablation_skips_every_collision_test_including_the_shape_samples():
+    obs = _obs()
+    pred = _policy(num_shape_samples=2, collision="none").predict(obs["rgb"], obs["depth"], K, T_CAM, obs["segmentation"])
+    # "coll" collides with B in every shape: unpenalised here, it must stay first with its own score
+    assert _which(pred.grasps[0]) == "coll"
+    assert pred.grasps[0].score == pytest.approx(0.95, abs=1e-6)
+    assert "unstable" not in pred.counts and "collision" not in pred.counts
+
+
+class _LowGraspNet(StubNet):
+    """Box A with one top-down grasp whose fingertips reach 0.25 mm above the table (TCP 9.5 mm)."""
+
+    def predict_samples(self, batch, num_samples, generator=None, with_mean=False):
+        low = _grasp_point([0.5, -0.02, 0.0095], DOWN, [0, 1, 0], 0.04, 0.9)
+        return [[[_prediction(BOX_A, [low], 0), _prediction(BOX_B, [], 1)]]]
+
+
+def test_a_grasp_into_the_table_is_backed_off_along_the_approach():
+    obs = _obs()
+    args = (obs["rgb"], obs["depth"], K, T_CAM, obs["segmentation"])
+    cfg = dataclasses.replace(ZeroGraspConfig(), extra_approaches_deg=(), min_score=0.01, refine=False,
+                              num_shape_samples=0)
+    pred = ZeroGraspPolicy(cfg, model=_LowGraspNet()).predict(*args)
+    assert len(pred.grasps) == 1 and pred.counts["backed_off"] == 1
+    g = pred.grasps[0]
+    # 5 mm clears the table but leaves the palm 0.75 mm into B's top (6 cm): 10 mm is the first free offset
+    assert g.position_world_m[2] == pytest.approx(0.0095 + 0.01, abs=1e-6)
+    assert g.score == pytest.approx(0.9 * (1 - cfg.backoff_penalty_per_m * 0.01), abs=1e-6)
+    strict = dataclasses.replace(cfg, collision_backoffs_m=(0.0,))
+    assert len(ZeroGraspPolicy(strict, model=_LowGraspNet()).predict(*args).grasps) == 0
