@@ -41,6 +41,27 @@ def test_same_seed_same_results_and_workers_match_serial():
     assert _strip_timing(serial) == _strip_timing(again) == _strip_timing(parallel)
 
 
+def test_network_policy_gives_the_same_results_serial_and_with_workers():
+    """Torch results depend on the thread count: every scene runs with ``cfg.threads`` threads."""
+    cfg = EvalConfig(policy="zerograsp", scenes=2, seed=5, objects_per_scene=(2, 2), width=160, height=120)
+    serial = evaluate(cfg, workers=1, progress=False)
+    parallel = evaluate(cfg, workers=2, progress=False)
+    assert _strip_timing(serial) == _strip_timing(parallel)
+
+
+def test_evaluate_sets_the_thread_count_of_the_config():
+    import torch
+
+    before = torch.get_num_threads()
+    try:
+        for threads in (2, 1):
+            cfg = EvalConfig(policy="oracle", scenes=1, objects_per_scene=(2, 2), width=160, height=120, threads=threads)
+            evaluate(cfg, workers=1, progress=False)
+            assert torch.get_num_threads() == threads
+    finally:
+        torch.set_num_threads(before)
+
+
 def test_metric_obj_folder_with_scale_keep(tmp_path):
     js = tmp_path / "m.json"
     obj_dir = REPO / "assets" / "metric_objects"
@@ -55,6 +76,7 @@ def test_metric_obj_folder_with_scale_keep(tmp_path):
     [
         (["--policy", "nope"], "unknown policy"),
         (["--scenes", "0"], "--scenes"),
+        (["--threads", "0"], "--threads"),
     ],
 )
 def test_bad_arguments_exit_2_with_a_message(argv, message, capsys):

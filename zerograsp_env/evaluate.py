@@ -41,6 +41,10 @@ class EvalConfig:
         max_attempts: Attempts per object.
         depth_noise: Stereo-like depth noise in the observations.
         width, height: Camera image size [px].
+        threads: BLAS / torch threads of the process that runs a scene. Network policies give
+            slightly different floating-point results with another thread count, and a tiny
+            difference can change a grasp, so results are reproducible for a given value
+            whatever ``workers`` is.
     """
 
     policy: str = "oracle"
@@ -53,6 +57,7 @@ class EvalConfig:
     depth_noise: bool = False
     width: int = 640
     height: int = 480
+    threads: int = 1
 
 
 def _make_env(cfg: EvalConfig):
@@ -143,7 +148,7 @@ def _run_scene_job(args) -> dict:
 
 
 def _limit_threads(threads: int) -> None:
-    """Worker initializer: ``threads`` BLAS / torch threads per process (no oversubscription)."""
+    """``threads`` BLAS / torch threads in this process (also the worker initializer)."""
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
         os.environ[var] = str(threads)
     if "torch" in sys.modules:
@@ -155,8 +160,9 @@ def evaluate(cfg: EvalConfig, workers: int = 1, record: str | None = None, progr
 
     With ``record``, a serial run writes one recording with every scene on one timeline; with
     ``workers > 1`` each scene is recorded in its own process and the files are merged into
-    ``record`` (one recording per scene inside the file). Worker processes share the CPU
-    cores: each gets ``cores // workers`` (at least 1) BLAS / torch threads.
+    ``record`` (one recording per scene inside the file). Every scene runs with ``cfg.threads``
+    BLAS / torch threads (set in this process for a serial run, in each worker otherwise), so
+    ``workers`` does not change the results.
     """
     from tqdm import tqdm
 
@@ -170,6 +176,7 @@ def evaluate(cfg: EvalConfig, workers: int = 1, record: str | None = None, progr
     bar = tqdm(total=cfg.scenes, desc=f"{cfg.policy}", unit="scene", disable=not progress)
     try:
         if not parallel:
+            _limit_threads(cfg.threads)
             env = _make_env(cfg)
             recorder = TrialRecorder(record) if record else None
             try:
@@ -185,9 +192,8 @@ def evaluate(cfg: EvalConfig, workers: int = 1, record: str | None = None, progr
             import multiprocessing as mp
             from concurrent.futures import ProcessPoolExecutor
 
-            threads = max(1, (os.cpu_count() or 1) // workers)
             with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                                     initializer=_limit_threads, initargs=(threads,)) as pool:
+                                     initializer=_limit_threads, initargs=(cfg.threads,)) as pool:
                 for res in pool.map(_run_scene_job, jobs):
                     results.append(res)
                     bar.update()
@@ -297,6 +303,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=480)
     p.add_argument("--workers", type=int, default=1, help="parallel processes (same results)")
+    p.add_argument("--threads", type=int, default=EvalConfig.threads,
+                   help="BLAS / torch threads per scene process (network results depend on it)")
     p.add_argument("--record", default=None, metavar="FILE.rrd", help="write a rerun recording")
     p.add_argument("--json", default=None, metavar="FILE.json", help="write the summary as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -326,7 +334,11 @@ def main(argv: list[str] | None = None) -> int:
         depth_noise=args.depth_noise,
         width=args.width,
         height=args.height,
+        threads=args.threads,
     )
+    if args.threads < 1:
+        print(f"error: --threads must be >= 1, got {args.threads}", file=sys.stderr)
+        return 2
     try:
         summary = evaluate(cfg, workers=args.workers, record=args.record, progress=not args.quiet)
     except ZeroGraspError as exc:
