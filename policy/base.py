@@ -50,7 +50,6 @@ class Policy(Protocol):
         """Choose a grasp from an observation of ``ZeroGraspPick-v0``."""
 
 
-
 _REGISTRY: dict[str, Callable[..., Policy]] = {}
 
 

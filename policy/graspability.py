@@ -150,8 +150,9 @@ def scene_graspability(
         mesh = trimesh.Trimesh(o.asset.vertices_m, o.asset.faces, process=False)
         mesh.apply_transform(o.T_world_object)
         surfaces.append(trimesh.sample.sample_surface(mesh, config.obstacle_points, seed=int(rng.integers(1 << 31)))[0])
+    obstacles = np.concatenate(surfaces) if surfaces else np.zeros((0, 3))
     out = []
-    for k, o in enumerate(objects):
+    for o in objects:
         if o.name not in records:
             raise ZeroGraspError(f"no label record for object {o.name!r}")
         gs = grasp_set_from_record(records[o.name])
@@ -160,13 +161,14 @@ def scene_graspability(
         if len(verified):
             world = gs.subset(verified).transformed(o.T_world_object)
             openings = world.openings_m(config.width_margin_m)
-            res = deepest_free_backoff(world.tcp_positions(), world.rotations, openings, np.concatenate(surfaces),
+            tcp = world.tcp_positions()
+            res = deepest_free_backoff(tcp, world.rotations, openings, obstacles,
                                        config.backoffs_m, table_height_m=table_height_m,
                                        min_points_between_fingers=config.min_points_between_fingers)
             free = np.flatnonzero(res.free)
             n_free = len(free)
             order = free[np.argsort(-world.quality[free], kind="stable")][: config.max_ik_checks]
-            tcp = world.tcp_positions() - res.backoff_m[:, None] * world.rotations[:, :, 0]
+            tcp = tcp - res.backoff_m[:, None] * world.rotations[:, :, 0]
             ok = any(reachable(Grasp(tcp[i], world.rotations[i], float(openings[i]))) for i in order)
         out.append(ObjectGraspability(o.name, int(o.label), len(verified), n_free, bool(ok)))
     return out

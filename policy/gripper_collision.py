@@ -120,11 +120,10 @@ def check_grasps(
     below = np.zeros(G, dtype=bool)
     if G == 0:
         return CollisionResult(below.copy(), n_coll, n_between, below.copy())
-    boxes = np.stack([hand.boxes(w) for w in W])  # (G, 4, 2, 3) [min, max] in the gripper frame
     if len(pts):
         n_coll, n_between = _count_points_in_hand(P, R, W, pts, hand)
     if table_height_m is not None:
-        corners = _box_corners(boxes)  # (G, 32, 3) in the gripper frame
+        corners = _box_corners(_hand_boxes(hand, W))  # (G, 32, 3) in the gripper frame
         z = np.einsum("gk,gck->gc", R[:, 2, :], corners) + P[:, None, 2]
         below = np.min(z, axis=1) < table_height_m + table_clearance_m
     collides = (n_coll > max_points_in_collision) | below
@@ -206,11 +205,8 @@ def _count_points_in_hand(
     """
     import torch
 
-    tip = hand.pad_half_length_m
-    base = tip - hand.finger_length_m
-    palm_back = base - hand.palm_depth_m
-    h, t = hand.finger_height_m / 2, hand.finger_thickness_m
-    ww = hand.wrist_half_width_m
+    (finger_lo, finger_hi), _, (palm_lo, palm_hi), (wrist_lo, wrist_hi) = hand.boxes(0.0)
+    base, tip, h, t = finger_lo[0], finger_hi[0], finger_hi[2], finger_hi[1]  # left finger at zero opening
     pts_t = torch.from_numpy(np.ascontiguousarray(pts, dtype=np.float32))
     n_coll = np.zeros(len(P), dtype=np.int64)
     n_between = np.zeros(len(P), dtype=np.int64)
@@ -224,11 +220,23 @@ def _count_points_in_hand(
             qx, ay, az = q[..., 0], q[..., 1].abs(), q[..., 2].abs()
             finger_slab = (qx >= base) & (qx <= tip) & (az <= h)
             fingers = finger_slab & (ay >= half_w) & (ay <= half_w + t)
-            palm = (qx >= palm_back) & (qx <= base) & (ay <= hand.palm_width_m / 2) & (az <= hand.palm_height_m / 2)
-            wrist = (qx >= palm_back - hand.wrist_length_m) & (qx <= palm_back) & (ay <= ww) & (az <= ww)
+            palm = (qx >= palm_lo[0]) & (qx <= palm_hi[0]) & (ay <= palm_hi[1]) & (az <= palm_hi[2])
+            wrist = (qx >= wrist_lo[0]) & (qx <= wrist_hi[0]) & (ay <= wrist_hi[1]) & (az <= wrist_hi[2])
             n_coll[s : s + chunk] = (fingers | palm | wrist).sum(dim=1).numpy()
             n_between[s : s + chunk] = (finger_slab & (ay < half_w)).sum(dim=1).numpy()
     return n_coll, n_between
+
+
+def _hand_boxes(hand: HandGeometry, widths_m: np.ndarray) -> np.ndarray:
+    """(G, 4, 2, 3) :meth:`HandGeometry.boxes` for every opening, without a loop over grasps.
+
+    Only the two finger boxes depend on the opening: they move out by half of it along y.
+    """
+    boxes = np.repeat(hand.boxes(0.0)[None], len(widths_m), axis=0)
+    half = np.asarray(widths_m, dtype=float)[:, None] / 2
+    boxes[:, 0, :, 1] += half
+    boxes[:, 1, :, 1] -= half
+    return boxes
 
 
 def _box_corners(boxes: np.ndarray) -> np.ndarray:
