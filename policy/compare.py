@@ -298,22 +298,29 @@ def _run_key(eval_cfg: EvalConfig, objects: dict) -> dict:
     return json.loads(json.dumps({"format": _FORMAT, "eval": dataclasses.asdict(eval_cfg), "objects": objects}))
 
 
-def _run_policy(eval_cfg: EvalConfig, objects: dict, path: Path, cfg: CompareConfig, progress: bool) -> tuple[dict, bool]:
-    """The summary of one policy, reused from ``path`` when its config matches; (summary, reused)."""
-    key = _run_key(eval_cfg, objects)
-    if path.is_file() and not cfg.force:
+def _reuse_or_compute(path: Path, key_field: str, key, value_field: str, force: bool, compute) -> tuple[object, bool]:
+    """``saved[value_field]`` of the JSON at ``path`` when ``saved[key_field] == key`` (and not
+    ``force``), else ``compute()``, written there atomically as ``{key_field: key, value_field:
+    value}``; returns ``(value, reused)``."""
+    if path.is_file() and not force:
         try:
             saved = json.loads(path.read_text())
         except (OSError, json.JSONDecodeError):
             saved = None
-        if saved and saved.get("config") == key and "summary" in saved:
-            return saved["summary"], True
-    summary = evaluate(eval_cfg, workers=cfg.workers, progress=progress)
+        if saved and saved.get(key_field) == key and value_field in saved:
+            return saved[value_field], True
+    value = compute()
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps({"config": key, "summary": summary}, indent=1))
+    tmp.write_text(json.dumps({key_field: key, value_field: value}, indent=1))
     os.replace(tmp, path)
-    return summary, False
+    return value, False
+
+
+def _run_policy(eval_cfg: EvalConfig, objects: dict, path: Path, cfg: CompareConfig, progress: bool) -> tuple[dict, bool]:
+    """The summary of one policy, reused from ``path`` when its config matches; (summary, reused)."""
+    return _reuse_or_compute(path, "config", _run_key(eval_cfg, objects), "summary", cfg.force,
+                             lambda: evaluate(eval_cfg, workers=cfg.workers, progress=progress))
 
 
 def compare(cfg: CompareConfig, command: str | None = None, progress: bool = True) -> dict:
@@ -392,15 +399,8 @@ def _graspability(eval_cfg: EvalConfig, objects: dict, cfg: CompareConfig, path:
         "scenes": [eval_cfg.seed, eval_cfg.scenes, list(eval_cfg.objects_per_scene), eval_cfg.width, eval_cfg.height],
         "objects": objects, "labels": str(cfg.labels), "test": dataclasses.asdict(GraspabilityConfig()),
     }))
-    if path.is_file() and not cfg.force:
-        try:
-            saved = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError):
-            saved = None
-        if saved and saved.get("key") == key:
-            return saved["result"]
-    result = graspability_for_scenes(eval_cfg, cfg.labels, progress=progress)
-    path.write_text(json.dumps({"key": key, "result": result}, indent=1))
+    result, _ = _reuse_or_compute(path, "key", key, "result", cfg.force,
+                                  lambda: graspability_for_scenes(eval_cfg, cfg.labels, progress=progress))
     return result
 
 
