@@ -44,8 +44,8 @@ class ContactRefinementConfig:
         max_depth_shift_m: Largest move of the TCP along the approach.
         contact_band_m: Points within this of an extreme (along y) count as that contact; their
             mean approach coordinate is the contact's depth.
-        max_width_m: A refined width above this is ``too_wide`` (the hand opens to 0.08 m, and
-            the executor adds its margin).
+        max_span_m: A contact span (object width between the pads) above this is ``too_wide``:
+            the hand opens to 0.08 m, so 0.074 leaves 3 mm a side, as ``geometric`` does.
         min_points: Fewer slab points than this: ``empty`` (the paper's 10-point rule).
         min_quality: Contact quality below this: ``not_antipodal`` (cos(atan(0.5)) = 0.89 is
             force closure at friction 0.5; with normals only).
@@ -56,7 +56,7 @@ class ContactRefinementConfig:
     max_gap_m: float = 0.010
     max_depth_shift_m: float = 0.015
     contact_band_m: float = 0.003
-    max_width_m: float = 0.07
+    max_span_m: float = 0.074
     min_points: int = 10
     min_quality: float = 0.5
     hand: HandGeometry = field(default_factory=HandGeometry)
@@ -173,7 +173,7 @@ def refine_grasps(
             shift = float(np.clip(z_contact, -cfg.max_depth_shift_m, cfg.max_depth_shift_m))
             out_P[g] = P[g] + centre * R[g][:, 1] + shift * R[g][:, 0]
             out_W[g], span[g], dshift[g], cshift[g] = width, s, shift, centre
-            reason[g] = "too_wide" if width > cfg.max_width_m else ""
+            reason[g] = "too_wide" if s > cfg.max_span_m else ""
             if not reason[g] and quality[g] < cfg.min_quality:
                 reason[g] = "not_antipodal"
     return RefinedGrasps(out_P, out_W, span, dshift, cshift, n_slab, quality, reason)

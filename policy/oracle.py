@@ -50,7 +50,7 @@ class OracleConfig:
     surface_samples: int = 150
     collision_points: int = 1500
     friction_coefficient: float = 0.4
-    max_width_m: float = 0.07
+    max_width_m: float = 0.074
     width_margin_m: float = 0.012
     approach_angles: int = 7
     max_candidates: int = 400

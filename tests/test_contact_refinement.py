@@ -54,10 +54,12 @@ def test_depth_shift_is_capped():
 
 def test_empty_and_too_wide():
     far = _in_world(box_surface([0.2, -0.02, -0.02], [0.24, 0.02, 0.02]))  # nowhere near the fingers
-    wide = _in_world(box_surface([0.0, -0.034, -0.03], [0.01, 0.034, 0.03]))  # 6.8 cm + 2 x 2.5 mm > 7 cm
-    out = refine_grasps(np.stack([P, P]), np.stack([R, R]), [0.05, 0.08], [far, wide], np.array([0, 1]))
-    assert out.reason.tolist() == ["empty", "too_wide"]
-    assert not out.valid.any()
+    wide = _in_world(box_surface([0.0, -0.039, -0.03], [0.01, 0.039, 0.03]))  # 7.8 cm > 7.4 cm span
+    fits = _in_world(box_surface([0.0, -0.036, -0.03], [0.01, 0.036, 0.03]))  # 7.2 cm: 4 mm a side
+    out = refine_grasps(np.stack([P, P, P]), np.stack([R, R, R]), [0.05, 0.08, 0.08], [far, wide, fits], np.array([0, 1, 2]))
+    assert out.reason.tolist() == ["empty", "too_wide", ""]
+    assert out.valid.tolist() == [False, False, True]
+    assert out.widths_m[2] == pytest.approx(0.08, abs=1e-3)  # span + 2 x 4 mm
     np.testing.assert_allclose(out.positions_m[0], P)  # empty grasps are left as they were
 
 

@@ -108,3 +108,32 @@ def test_separate_bodies_are_decomposed_separately(tmp_path, fresh_cache):
     assert asset.mass_kg == pytest.approx(400.0 * (0.04**3 + 0.02 * 0.02 * 0.06))
 
 
+
+
+def _phantom_depth_m(mesh: trimesh.Trimesh, hulls, n: int = 40000) -> float:
+    """Largest distance to the surface of a point inside some hull but outside the mesh [m]."""
+    from scipy.spatial import Delaunay
+
+    points = np.random.default_rng(0).uniform(mesh.bounds[0], mesh.bounds[1], (n, 3))
+    in_hulls = np.zeros(n, dtype=bool)
+    for hull in hulls:
+        in_hulls |= Delaunay(hull).find_simplex(points) >= 0
+    phantom = points[in_hulls & ~mesh.contains(points)]
+    return float(np.max(np.abs(trimesh.proximity.signed_distance(mesh, phantom)))) if len(phantom) else 0.0
+
+
+def test_max_concavity_bounds_the_phantom_wall_of_a_large_bowl(fresh_cache):
+    """A 17 cm thin-walled bowl: the relative threshold alone fills part of its cavity; the
+    absolute concavity bound keeps the hulls within a few mm of the wall (a rim grasp fits)."""
+    angles = np.linspace(0.0, np.pi / 2, 9)
+    outer = np.c_[0.085 * np.sin(angles), 0.05 * (1.0 - np.cos(angles))]
+    inner = np.c_[0.081 * np.sin(angles), 0.004 + 0.046 * (1.0 - np.cos(angles))][::-1]
+    profile = np.vstack([[0.0, 0.0], outer[1:], inner[:-1], [0.0, 0.004]])
+    bowl = trimesh.creation.revolve(profile, sections=24)
+    assert bowl.is_watertight and bowl.volume > 0
+    coarse = convex_decomposition(bowl, threshold=0.05, max_convex_hulls=16)
+    fine = convex_decomposition(bowl, threshold=0.05, max_convex_hulls=16, max_concavity=0.003)
+    assert len(coarse) <= 16 < len(fine) <= 64
+    coarse_depth, fine_depth = _phantom_depth_m(bowl, coarse), _phantom_depth_m(bowl, fine)
+    assert coarse_depth > 0.006, coarse_depth
+    assert fine_depth < 0.5 * coarse_depth and fine_depth < 0.0055, (coarse_depth, fine_depth)

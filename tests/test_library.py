@@ -138,7 +138,7 @@ def test_mesh_returns_a_copy(library):
 
 
 def test_asset_one_per_family(library):
-    config = ObjectLoadConfig(coacd_threshold=0.1)
+    config = ObjectLoadConfig(coacd_threshold=0.1, coacd_max_concavity_m=1.0)  # fast: no fine pass
     lo, hi = library.config.density_range_kg_m3
     for family in FAMILIES:
         oid = f"{family}_0000"

@@ -33,12 +33,14 @@ _log = logging.getLogger(__name__)
 MAX_HULL_VERTICES = 200
 #: Volume ratio mesh / convex hull above which a mesh is treated as convex (one hull, no CoACD).
 _CONVEX_VOLUME_RATIO = 0.995
+#: Finest CoACD threshold :func:`convex_decomposition` goes to for ``max_concavity`` (time bound).
+MIN_THRESHOLD = 0.01
 #: Bump when the decomposition or hull clean-up changes, so old cache entries are not reused.
 _COACD_CACHE_VERSION = "zerograsp-coacd-v2"
 
 
 def convex_decomposition(
-    mesh: trimesh.Trimesh, threshold: float = 0.05, max_convex_hulls: int = 16
+    mesh: trimesh.Trimesh, threshold: float = 0.05, max_convex_hulls: int = 16, max_concavity: float | None = None
 ) -> tuple[np.ndarray, ...]:
     """Convex pieces of a mesh, by CoACD, cached by content hash in ``cache_dir("coacd")``.
 
@@ -52,6 +54,12 @@ def convex_decomposition(
     * otherwise CoACD runs on the body normalised to unit size (centred bounding box, longest
       extent 1), so the cache entry does not depend on scale or position; pieces are scaled back.
 
+    CoACD's ``threshold`` is relative to the body's size, so a large thin-walled body (a 19 cm
+    bowl at 0.05 bridges up to 9.5 mm of its cavity: a finger meets a phantom wall inside it)
+    is decomposed more finely when ``max_concavity`` is given: its threshold becomes
+    ``max_concavity / size`` (not below :data:`MIN_THRESHOLD`) and its hull budget grows by the
+    same factor, up to 4x.
+
     Bodies whose hull volume is under 1 % of the total are left out (specks, scan debris), as
     are all but the ``max_convex_hulls`` largest. The hull budget ``max_convex_hulls`` is shared:
     each kept body gets ``min(4, max_convex_hulls // n_bodies)`` (at least 1) plus its
@@ -60,12 +68,14 @@ def convex_decomposition(
     Args:
         mesh: Surface, any units and frame, with non-zero volume.
         threshold: CoACD concavity threshold in (0, 1].
-        max_convex_hulls: Upper bound on the number of pieces.
+        max_convex_hulls: Hull budget (per mesh, shared by its bodies; see above).
+        max_concavity: Largest concavity a piece may bridge, in the mesh's units (None: only
+            the relative ``threshold``).
 
     Returns:
         Pieces in the mesh's frame and units, each of shape (Vi, 3) float64 with
         4 <= Vi <= ``MAX_HULL_VERTICES`` vertices that are all on the piece's hull and not
-        coplanar. Never empty: if nothing usable comes out, the mesh's convex hull.
+        coplanar; at most ``max_convex_hulls`` pieces (4x that with ``max_concavity``). Never empty: if nothing usable comes out, the mesh's convex hull.
 
     Raises:
         ValueError: The mesh is flat or degenerate (its convex hull has no volume).
@@ -87,7 +97,12 @@ def convex_decomposition(
     pieces: list[np.ndarray] = []
     for volume, i in kept:
         budget = base + int(spare * volume / total)
-        pieces += _decompose_body(bodies[i], threshold, budget)
+        body_threshold = threshold
+        if max_concavity is not None:
+            size = float(np.max(np.ptp(bodies[i].vertices, axis=0)))
+            body_threshold = max(MIN_THRESHOLD, min(threshold, max_concavity / max(size, 1e-12)))
+            budget = min(4 * budget, int(round(budget * threshold / body_threshold)))
+        pieces += _decompose_body(bodies[i], body_threshold, budget)
     if not pieces:
         warnings.warn(
             "convex decomposition produced no usable piece; using the mesh's convex hull",

@@ -1,8 +1,10 @@
 """Execute one grasp on the simulated Panda: plan with Pinocchio IK + ruckig, then track it.
 
 Sequence: pre-grasp pose ``pregrasp_distance_m`` back along the approach (IK with several
-seeds, jerk-limited joint motion there while the fingers open to ``width + open_margin``),
-straight-line approach to the grasp, close with the bounded grip force, straight-line lift of
+seeds), reached through a hover pose above it at ``hover_height_m`` (jerk-limited joint motions,
+so the hand does not sweep through the objects at pre-grasp height) while the fingers open to
+``width + open_margin``, straight-line approach to the grasp, close at the hand's speed and
+squeeze with the bounded grip force, straight-line lift of
 ``lift_height_m``, joint motion above the drop bin, release, return home.
 
 Everything is planned before the arm moves: an unreachable pre-grasp or approach line gives
@@ -38,17 +40,27 @@ FAILURE_REASONS = (
 )
 
 
+#: A finger this far behind its closing target [m] is blocked by an object (the servo's own
+#: tracking lag at the closing speed is about 0.05 mm).
+_BLOCKED_LAG_M = 0.001
+
+
 @dataclass(frozen=True)
 class ExecutionConfig:
     """Motion and monitoring parameters (metres, seconds, newtons).
 
     Attributes:
         pregrasp_distance_m: Pre-grasp offset back along the approach.
+        hover_height_m: The arm reaches a pre-grasp lower than this from directly above it, at
+            this TCP height above the table (objects stand up to about 0.2 m tall).
         lift_height_m: Vertical lift after closing.
         approach_speed_m_s: Cartesian speed of the approach and retreat lines.
         lift_speed_m_s: Cartesian speed of the lift.
         open_margin_m: Fingers open this much wider than the grasp width (total).
-        close_time_s: Time given to the fingers to close and the force to build up.
+        close_speed_m_s: Speed at which the opening shrinks until the pads meet resistance
+            (the Franka Hand moves at up to 0.1 m/s of opening; MuJoCo's force-limited finger
+            servo alone slams the fingers shut at about 6 m/s, which throws light objects).
+        squeeze_time_s: Time for the grip force to build up once the pads meet resistance.
         release_time_s: Time given to the fingers to open over the bin.
         settle_time_s: Time for a released object to come to rest.
         bin_drop_height_m: TCP height above the bin rim when releasing.
@@ -61,11 +73,13 @@ class ExecutionConfig:
     """
 
     pregrasp_distance_m: float = 0.10
+    hover_height_m: float = 0.25
     lift_height_m: float = 0.20
     approach_speed_m_s: float = 0.15
     lift_speed_m_s: float = 0.2
     open_margin_m: float = 0.01
-    close_time_s: float = 0.6
+    close_speed_m_s: float = 0.05
+    squeeze_time_s: float = 0.4
     release_time_s: float = 0.5
     settle_time_s: float = 0.5
     bin_drop_height_m: float = 0.12
@@ -136,12 +150,12 @@ class GraspExecutor:
         if plan is None:
             res.reason = "ik_unreachable"
             return res
-        to_pre, approach = plan
+        *transit, approach = plan
 
-        # ---- move: pre-grasp with fingers opening, then the straight approach
+        # ---- move: hover and pre-grasp with fingers opening, then the straight approach
         self._record(force=True)
         sim.set_finger_target(min(MAX_OPENING_M, grasp.width_m + cfg.open_margin_m) / 2.0)
-        if self._track(to_pre, monitor_table=True) or self._track(
+        if any(self._track(t, monitor_table=True) for t in transit) or self._track(
             approach, monitor_table=True, planned_tcp=self._line_positions(approach)
         ):
             res.reason = "collision"
@@ -149,8 +163,7 @@ class GraspExecutor:
             return res
 
         # ---- close
-        sim.set_finger_target(-0.01)
-        self._hold(cfg.close_time_s)
+        self._close()
         res.held_after_close = sim.held_objects()
         if sim.finger_opening_m < cfg.empty_opening_m:
             res.reason = "empty_grasp"
@@ -191,7 +204,7 @@ class GraspExecutor:
 
     def plan_approach(
         self, q_start_rad: np.ndarray, grasp: Grasp, dt_s: float = 0.002
-    ) -> tuple[JointTrajectory, JointTrajectory] | None:
+    ) -> tuple[JointTrajectory, ...] | None:
         """Plan the motion to the pre-grasp and the straight approach, or None if unreachable.
 
         Policies may call this to test reachability exactly as the executor will (a real robot
@@ -203,12 +216,15 @@ class GraspExecutor:
             dt_s: Sample period of the trajectories [s].
 
         Returns:
-            ``(to_pregrasp, approach)`` joint trajectories, or None.
+            ``(to_hover, to_pregrasp, approach)`` joint trajectories (``(to_pregrasp,
+            approach)`` when the pre-grasp is at or above ``hover_height_m``), or None.
         """
         cfg = self.config
         T_grasp = grasp.tcp_pose_matrix()
         T_pre = T_grasp.copy()
         T_pre[:3, 3] -= cfg.pregrasp_distance_m * grasp.approach_world
+        T_hover = T_pre.copy()
+        T_hover[2, 3] = max(T_pre[2, 3], cfg.hover_height_m)
         # IK restarts from a fixed stream: the same grasp gets the same plan whoever asks.
         ik_rng = np.random.default_rng(0)
         seed = q_start_rad
@@ -224,7 +240,16 @@ class GraspExecutor:
                 )
             except CartesianPathError:
                 continue  # e.g. the line crosses a singularity from this IK branch: try another
-            return plan_joint_motion(q_start_rad, pre.q_rad, cfg.joint_limits, dt_s=dt_s), approach
+            if T_hover[2, 3] <= T_pre[2, 3]:
+                return plan_joint_motion(q_start_rad, pre.q_rad, cfg.joint_limits, dt_s=dt_s), approach
+            hover = self.ik.solve_local(T_hover, pre.q_rad)  # on the pre-grasp's IK branch
+            if not hover.success:
+                continue
+            return (
+                plan_joint_motion(q_start_rad, hover.q_rad, cfg.joint_limits, dt_s=dt_s),
+                plan_joint_motion(hover.q_rad, pre.q_rad, cfg.joint_limits, dt_s=dt_s),
+                approach,
+            )
         return None
 
     # ---------------------------------------------------------------- helpers
@@ -278,6 +303,21 @@ class GraspExecutor:
                     if err > cfg.max_tracking_error_m:
                         return True
         return False
+
+    def _close(self) -> None:
+        """Close at ``close_speed_m_s`` until the fingers lag their target (a pad is blocked) or
+        meet, then squeeze with the force limit for ``squeeze_time_s``."""
+        cfg, sim = self.config, self._sim
+        target = sim.finger_opening_m / 2.0
+        step = 0.5 * cfg.close_speed_m_s * sim.model.opt.timestep  # per finger
+        while target > 0.0:
+            target -= step
+            sim.set_finger_target(target)
+            self._step()
+            if sim.finger_opening_m / 2.0 - target > _BLOCKED_LAG_M:
+                break
+        sim.set_finger_target(-0.01)
+        self._hold(cfg.squeeze_time_s)
 
     def _hold(self, duration_s: float) -> None:
         for _ in range(int(round(duration_s / self._sim.model.opt.timestep))):

@@ -109,9 +109,14 @@ class ObjectLoadConfig:
             draws one size per object from it (``rng.uniform(*size_range_m)``).
         density_kg_m3: Uniform density in [kg/m^3] (400 = light wood / hollow plastic).
         coacd_threshold: CoACD concavity threshold in (0, 1]; smaller = more, tighter hulls.
-        max_convex_hulls: Upper bound on the number of hulls per object. CoACD merges its
-            pieces down to this number, which costs time and tightness; 16 keeps a cup's or a
-            ring's hole open and is cheap in MuJoCo.
+        max_convex_hulls: Hull budget per object. CoACD merges its pieces down to this number,
+            which costs time and tightness; 16 keeps a cup's or a ring's hole open and is cheap
+            in MuJoCo.
+        coacd_max_concavity_m: Largest concavity a hull may bridge [m]: objects larger than
+            ``coacd_max_concavity_m / coacd_threshold`` (6 cm) get a finer threshold and up to
+            4x the hulls (see :func:`~zerograsp_env.convex_decomposition.convex_decomposition`);
+            at the relative threshold alone, the hulls of a 19 cm bowl reach 14 mm into its
+            cavity, where a rim grasp puts a finger.
     """
 
     scale: str = "keep"
@@ -119,6 +124,7 @@ class ObjectLoadConfig:
     density_kg_m3: float = 400.0
     coacd_threshold: float = 0.05
     max_convex_hulls: int = 16
+    coacd_max_concavity_m: float = 0.003
 
     def __post_init__(self) -> None:
         if self.scale not in SCALE_MODES:
@@ -132,6 +138,8 @@ class ObjectLoadConfig:
             raise ZeroGraspError(f"coacd_threshold must be in (0, 1], got {self.coacd_threshold}")
         if self.max_convex_hulls < 1:
             raise ZeroGraspError(f"max_convex_hulls must be >= 1, got {self.max_convex_hulls}")
+        if not self.coacd_max_concavity_m > 0.0:
+            raise ZeroGraspError(f"coacd_max_concavity_m must be positive, got {self.coacd_max_concavity_m}")
 
 
 # --------------------------------------------------------------------------------------------
@@ -300,7 +308,8 @@ def make_object_asset(
 
     work.apply_translation(-props.center_of_mass_m)  # object frame: origin at the centre of mass
     hulls = convex_decomposition(
-        work, threshold=config.coacd_threshold, max_convex_hulls=config.max_convex_hulls
+        work, threshold=config.coacd_threshold, max_convex_hulls=config.max_convex_hulls,
+        max_concavity=config.coacd_max_concavity_m,
     )
     color = _default_color(name) if rgba is None else _as_rgba(rgba)
     return ObjectAsset(
