@@ -82,7 +82,8 @@ def _load_builtin() -> None:
 
 def fallback_grasp(obs: dict) -> Grasp | None:
     """A last-resort grasp when a policy finds none: top-down, fully open, at the centroid of
-    the largest visible object mask, 2 cm below the highest of its observed points.
+    the largest visible object mask, 2 cm below the highest of its observed points, closing
+    across the narrow side of the mask's points (their minor horizontal principal axis).
 
     Returns None when no object is visible.
     """
@@ -100,5 +101,8 @@ def fallback_grasp(obs: dict) -> Grasp | None:
         return None
     center = pts.mean(axis=0)
     center[2] = max(0.015, pts[:, 2].max() - 0.02)
-    rotation = np.column_stack([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
+    xy = pts[:, :2] - center[:2]
+    minor = np.linalg.eigh(xy.T @ xy)[1][:, 0] if len(pts) >= 3 else np.array([0.0, 1.0])
+    down, closing = np.array([0.0, 0.0, -1.0]), np.array([minor[0], minor[1], 0.0])
+    rotation = np.column_stack([down, closing, np.cross(down, closing)])
     return Grasp(center, rotation, 0.08, score=0.0)

@@ -276,3 +276,25 @@ def test_a_grasp_into_the_table_is_backed_off_along_the_approach():
     assert g.score == pytest.approx(0.9 * (1 - cfg.backoff_penalty_per_m * 0.01), abs=1e-6)
     strict = dataclasses.replace(cfg, collision_backoffs_m=(0.0,))
     assert len(ZeroGraspPolicy(strict, model=_LowGraspNet()).predict(*args).grasps) == 0
+
+
+@pytest.mark.parametrize("yaw_deg", [0.0, 30.0, 90.0])
+def test_fallback_grasp_closes_across_the_narrow_side_of_the_largest_mask(yaw_deg):
+    """A flat 12 x 4 cm rectangle seen top-down, turned by ``yaw_deg`` (a smaller mask beside it):
+    the last-resort grasp goes down at its centre and closes along its 4 cm side."""
+    from policy.base import fallback_grasp
+
+    yaw = np.radians(yaw_deg)
+    long_axis, short_axis = np.array([np.cos(yaw), np.sin(yaw)]), np.array([-np.sin(yaw), np.cos(yaw)])
+    u, v = np.meshgrid(np.arange(W), np.arange(H))
+    depth = np.full((H, W), 0.5)  # the table, 0.5 m below the camera
+    x, y = 0.5 - (v - H / 2) * 0.5 / F, -(u - W / 2) * 0.5 / F  # world x, y of each pixel on the table
+    rel = np.stack([x - 0.5, y], axis=-1)
+    seg = np.zeros((H, W), np.int32)
+    seg[(np.abs(rel @ long_axis) < 0.06) & (np.abs(rel @ short_axis) < 0.02)] = 1
+    seg[(np.abs(x - 0.42) < 0.01) & (np.abs(y - 0.12) < 0.01)] = 2
+    depth[seg == 1] = 0.48  # 2 cm tall
+    g = fallback_grasp({"segmentation": seg, "depth": depth, "intrinsics": K, "cam_to_world": T_CAM})
+    np.testing.assert_allclose(g.approach_world, [0.0, 0.0, -1.0])
+    assert abs(g.rotation_world[:2, 1] @ short_axis) > 0.99
+    np.testing.assert_allclose(g.position_world_m[:2], [0.5, 0.0], atol=0.005)
