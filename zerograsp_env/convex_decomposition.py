@@ -101,7 +101,7 @@ def convex_decomposition(
         if max_concavity is not None:
             size = float(np.max(np.ptp(bodies[i].vertices, axis=0)))
             body_threshold = max(MIN_THRESHOLD, min(threshold, max_concavity / max(size, 1e-12)))
-            budget = min(4 * budget, int(round(budget * threshold / body_threshold)))
+            budget = min(4 * budget, round(budget * threshold / body_threshold))
         pieces += _decompose_body(bodies[i], body_threshold, budget)
     if not pieces:
         warnings.warn(
