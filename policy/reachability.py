@@ -1,8 +1,8 @@
 """Can the executor carry out a grasp from the current arm configuration? (IK + line plans.)
 
 Mirrors :class:`zerograsp_env.executor.GraspExecutor`: IK of the pre-grasp pose seeded with the
-current joint configuration and of the hover pose above it, then the straight approach line to the grasp and the vertical lift,
-for either of the two 180-degree-symmetric hand orientations (the fingers swapped). Policies use
+current joint configuration and of the hover pose above it, then the straight approach line to
+the grasp and the vertical lift, for either of the two 180-degree-symmetric hand orientations (the fingers swapped). Policies use
 it to pick the best grasp that the robot can actually reach; it reads only the robot's own
 configuration (``robot_qpos``) and the executor's motion parameters, never simulator state.
 """
@@ -54,14 +54,10 @@ class ReachabilityChecker:
         options = []
         for h in (grasp, twin):
             T = h.tcp_pose_matrix()
-            T_pre = T.copy()
-            T_pre[:3, 3] -= ex.pregrasp_distance_m * h.approach_world
+            T_pre = ex.pregrasp_pose(h)
             pre = self.ik.solve(T_pre, q_seed_rad=q_now, num_seeds=0)
-            if pre.success and T_pre[2, 3] < ex.hover_height_m:
-                T_hover = T_pre.copy()
-                T_hover[2, 3] = ex.hover_height_m
-                pre = pre if self.ik.solve_local(T_hover, pre.q_rad).success else None
-            if pre is not None and pre.success:
+            T_hover = ex.hover_pose(T_pre)
+            if pre.success and (T_hover is None or self.ik.solve_local(T_hover, pre.q_rad).success):
                 options.append((float(np.linalg.norm(pre.q_rad - q_now)), h, T, pre.q_rad))
         for _, h, T, q_pre in sorted(options, key=lambda o: o[0]):
             T_lift = T.copy()

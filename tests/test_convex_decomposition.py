@@ -108,8 +108,6 @@ def test_separate_bodies_are_decomposed_separately(tmp_path, fresh_cache):
     assert asset.mass_kg == pytest.approx(400.0 * (0.04**3 + 0.02 * 0.02 * 0.06))
 
 
-
-
 def _phantom_depth_m(mesh: trimesh.Trimesh, hulls, n: int = 40000) -> float:
     """Largest distance to the surface of a point inside some hull but outside the mesh [m]."""
     from scipy.spatial import Delaunay

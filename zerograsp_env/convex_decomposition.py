@@ -75,7 +75,8 @@ def convex_decomposition(
     Returns:
         Pieces in the mesh's frame and units, each of shape (Vi, 3) float64 with
         4 <= Vi <= ``MAX_HULL_VERTICES`` vertices that are all on the piece's hull and not
-        coplanar; at most ``max_convex_hulls`` pieces (4x that with ``max_concavity``). Never empty: if nothing usable comes out, the mesh's convex hull.
+        coplanar; at most ``max_convex_hulls`` pieces (4x that with ``max_concavity``). Never
+        empty: if nothing usable comes out, the mesh's convex hull.
 
     Raises:
         ValueError: The mesh is flat or degenerate (its convex hull has no volume).
@@ -97,12 +98,7 @@ def convex_decomposition(
     pieces: list[np.ndarray] = []
     for volume, i in kept:
         budget = base + int(spare * volume / total)
-        body_threshold = threshold
-        if max_concavity is not None:
-            size = float(np.max(np.ptp(bodies[i].vertices, axis=0)))
-            body_threshold = max(MIN_THRESHOLD, min(threshold, max_concavity / max(size, 1e-12)))
-            budget = min(4 * budget, round(budget * threshold / body_threshold))
-        pieces += _decompose_body(bodies[i], body_threshold, budget)
+        pieces += _decompose_body(bodies[i], threshold, budget, max_concavity)
     if not pieces:
         warnings.warn(
             "convex decomposition produced no usable piece; using the mesh's convex hull",
@@ -113,8 +109,14 @@ def convex_decomposition(
     return tuple(pieces)
 
 
-def _decompose_body(body: trimesh.Trimesh, threshold: float, max_hulls: int) -> list[np.ndarray]:
-    """Convex pieces of one connected body (its frame and units); [] if it is flat."""
+def _decompose_body(
+    body: trimesh.Trimesh, threshold: float, max_hulls: int, max_concavity: float | None = None
+) -> list[np.ndarray]:
+    """Convex pieces of one connected body (its frame and units); [] if it is flat.
+
+    With ``max_concavity`` the relative ``threshold`` is lowered to ``max_concavity / size``
+    (not below :data:`MIN_THRESHOLD`) and ``max_hulls`` raised by the same factor (up to 4x).
+    """
     vertices = np.asarray(body.vertices, dtype=np.float64)
     faces = np.ascontiguousarray(body.faces, dtype=np.int32)
     lo, hi = vertices.min(axis=0), vertices.max(axis=0)
@@ -122,6 +124,9 @@ def _decompose_body(body: trimesh.Trimesh, threshold: float, max_hulls: int) -> 
     scale = float(np.max(hi - lo))
     if scale <= 0.0:
         return []
+    if max_concavity is not None:
+        fine = max(MIN_THRESHOLD, min(threshold, max_concavity / scale))
+        max_hulls, threshold = min(4 * max_hulls, round(max_hulls * threshold / fine)), fine
     # Rounding makes the key independent of last-bit differences from scaling / translating.
     unit = np.ascontiguousarray(np.round((vertices - centre) / scale, 9) + 0.0)
     whole = _clean_hull(unit)

@@ -90,6 +90,21 @@ class ExecutionConfig:
     joint_limits: JointLimits = field(default_factory=JointLimits.panda)
     approach_plan_tries: int = 3
 
+    def pregrasp_pose(self, grasp: Grasp) -> np.ndarray:
+        """(4, 4) TCP pose ``pregrasp_distance_m`` back along the grasp's approach (world)."""
+        T = grasp.tcp_pose_matrix()
+        T[:3, 3] -= self.pregrasp_distance_m * grasp.approach_world
+        return T
+
+    def hover_pose(self, T_pregrasp: np.ndarray) -> np.ndarray | None:
+        """(4, 4) pose directly above a pre-grasp lower than ``hover_height_m``, at that height
+        and with its orientation; None when the pre-grasp is at or above it."""
+        if T_pregrasp[2, 3] >= self.hover_height_m:
+            return None
+        T = np.array(T_pregrasp, dtype=float)
+        T[2, 3] = self.hover_height_m
+        return T
+
 
 @dataclass
 class ExecutionResult:
@@ -221,10 +236,8 @@ class GraspExecutor:
         """
         cfg = self.config
         T_grasp = grasp.tcp_pose_matrix()
-        T_pre = T_grasp.copy()
-        T_pre[:3, 3] -= cfg.pregrasp_distance_m * grasp.approach_world
-        T_hover = T_pre.copy()
-        T_hover[2, 3] = max(T_pre[2, 3], cfg.hover_height_m)
+        T_pre = cfg.pregrasp_pose(grasp)
+        T_hover = cfg.hover_pose(T_pre)
         # IK restarts from a fixed stream: the same grasp gets the same plan whoever asks.
         ik_rng = np.random.default_rng(0)
         seed = q_start_rad
@@ -240,7 +253,7 @@ class GraspExecutor:
                 )
             except CartesianPathError:
                 continue  # e.g. the line crosses a singularity from this IK branch: try another
-            if T_hover[2, 3] <= T_pre[2, 3]:
+            if T_hover is None:
                 return plan_joint_motion(q_start_rad, pre.q_rad, cfg.joint_limits, dt_s=dt_s), approach
             hover = self.ik.solve_local(T_hover, pre.q_rad)  # on the pre-grasp's IK branch
             if not hover.success:
