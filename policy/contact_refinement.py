@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .gripper_collision import HandGeometry
+from zerograsp_env.hand import HandGeometry
 
 __all__ = ["ContactRefinementConfig", "RefinedGrasps", "refine_grasps"]
 

@@ -53,12 +53,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from zerograsp_env.grasp import MAX_WIDTH_M, Grasp
+from zerograsp_env.hand import MAX_OPENING_M
+from zerograsp_env.grasp import Grasp
 
-from .base import PolicyOutput, register_policy
+from zerograsp_env.policies import PolicyOutput
 from .grasp_nms import grasp_nms
-from .gripper_collision import HandGeometry, check_grasps
-from .reachability import ReachabilityChecker
+from zerograsp_env.hand import HandGeometry, check_grasps
+from zerograsp_env.reachability import ReachabilityChecker
 
 __all__ = ["GeometricConfig", "GeometricPolicy"]
 
@@ -132,7 +133,7 @@ class GeometricConfig:
     min_pad_overlap_m: float = 0.012
     friction_coefficient: float = 0.5
     width_margin_m: float = 0.01
-    max_width_m: float = MAX_WIDTH_M
+    max_width_m: float = MAX_OPENING_M
     max_object_width_m: float = 0.074
     hidden_side_margin_m: float = 0.012
     min_tcp_height_m: float = 0.015
@@ -831,5 +832,3 @@ class GeometricPolicy:
         R = np.column_stack([_DOWN, [0.0, 1.0, 0.0], np.cross(_DOWN, [0.0, 1.0, 0.0])])
         return Grasp(c, R, float(self.config.max_width_m), 0.0), lab
 
-
-register_policy("geometric", lambda env: GeometricPolicy())

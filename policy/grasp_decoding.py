@@ -17,7 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from zerograsp_env.grasp import GRASPNET_ROW_SIZE, PAD_HALF_LENGTH_M, Grasp
+from zerograsp_env.grasp import GRASPNET_ROW_SIZE, Grasp
+from zerograsp_env.hand import PAD_HALF_LENGTH_M
 
 __all__ = ["GraspCandidates", "decode_grasps"]
 

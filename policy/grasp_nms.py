@@ -11,22 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from zerograsp_env.grasp import FINGER_SWAP, rotation_angle_rad
+
 __all__ = ["FINGER_SWAP", "grasp_nms", "rotation_angle_rad"]
-
-#: Half turn about the approach (gripper x) axis: the same physical grasp with the fingers swapped.
-FINGER_SWAP = np.diag([1.0, -1.0, -1.0])
-
-
-def rotation_angle_rad(R_a: np.ndarray, R_b: np.ndarray, symmetric: bool = True) -> np.ndarray:
-    """Angle [rad] of the rotation between gripper frames (..., 3, 3) and (..., 3, 3).
-
-    With ``symmetric`` the smaller of the angles to ``R_b`` and to its finger-swapped twin.
-    """
-    tr = np.einsum("...ij,...ij->...", R_a, R_b)
-    if symmetric:
-        tr = np.maximum(tr, np.einsum("...ij,...ij->...", R_a, R_b @ FINGER_SWAP))
-    return np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
-
 
 def grasp_nms(
     positions_m: np.ndarray,

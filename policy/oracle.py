@@ -25,8 +25,8 @@ from zerograsp_env.grasp import Grasp
 from zerograsp_env.executor import GraspExecutor
 from zerograsp_env.ik import PandaIK
 
-from .base import PolicyOutput, register_policy
-from .gripper_collision import check_grasps
+from zerograsp_env.policies import PolicyOutput
+from zerograsp_env.hand import check_grasps
 
 __all__ = ["OracleConfig", "OraclePolicy"]
 
@@ -61,16 +61,18 @@ class OracleConfig:
 class OraclePolicy:
     """Privileged antipodal grasp sampler; see the module docstring.
 
+    The one privileged policy: :meth:`act` takes the simulator's ground truth
+    (``ZeroGraspPickEnv.privileged_objects()``) as an explicit argument.
+
     Args:
-        privileged_objects: Callable returning ``ZeroGraspPickEnv.privileged_objects()``.
         config: Sampling parameters.
         seed: Seed of the sampling.
     """
 
     name = "oracle"
+    privileged = True
 
-    def __init__(self, privileged_objects, config: OracleConfig = OracleConfig(), seed: int = 0):
-        self._privileged = privileged_objects
+    def __init__(self, config: OracleConfig = OracleConfig(), seed: int = 0):
         self.config = config
         self.planner = GraspExecutor(PandaIK())  # reachability exactly as the executor plans it
         self.reset(seed)
@@ -78,9 +80,16 @@ class OraclePolicy:
     def reset(self, seed: int | None = None) -> None:
         self._rng = np.random.default_rng(0 if seed is None else seed)
 
-    def act(self, obs: dict) -> PolicyOutput:
+    def act(self, obs: dict, ground_truth: list) -> PolicyOutput:
+        """Choose a grasp on the true meshes.
+
+        Args:
+            obs: The observation (only ``robot_qpos`` is read, as the IK seed).
+            ground_truth: ``ZeroGraspPickEnv.privileged_objects()``: per remaining object its
+                asset (true mesh) and ``T_world_object`` (4, 4).
+        """
         cfg = self.config
-        objects = self._privileged()
+        objects = ground_truth
         meshes = []
         for o in objects:
             m = trimesh.Trimesh(o.asset.vertices_m, o.asset.faces, process=False)
@@ -159,10 +168,3 @@ class OraclePolicy:
                         out_w.append(width)
                         out_s.append(score - 10.0 * back)
         return out_p, out_r, out_w, out_s
-
-
-def _make(env) -> OraclePolicy:
-    return OraclePolicy(env.unwrapped.privileged_objects)
-
-
-register_policy("oracle", _make)

@@ -47,13 +47,13 @@ from zerograsp_env.errors import ZeroGraspError
 from zerograsp_env.executor import ExecutionConfig
 from zerograsp_env.grasp import Grasp
 
-from .base import PolicyOutput, fallback_grasp, register_policy
+from zerograsp_env.policies import PolicyOutput, fallback_grasp
 from .contact_refinement import ContactRefinementConfig, refine_grasps
 from .grasp_decoding import GraspCandidates, decode_grasps
 from .grasp_nms import grasp_nms, rotation_angle_rad
-from .gripper_collision import deepest_free_backoff
+from zerograsp_env.hand import deepest_free_backoff
 from .observation import scene_from_arrays
-from .reachability import ReachabilityChecker
+from zerograsp_env.reachability import ReachabilityChecker
 
 __all__ = ["COLLISION_MODES", "MASK_SOURCES", "ZeroGraspConfig", "ZeroGraspPolicy", "ZeroGraspPrediction"]
 
@@ -446,24 +446,38 @@ class ZeroGraspPolicy:
         )
 
 
-# ----------------------------------------------------------------------- registry
-def _factory(name: str, weights_file: str, **overrides):
-    def make(env=None):
-        path = WEIGHTS_DIR / weights_file
-        cfg = dataclasses.replace(ZeroGraspConfig(), weights=str(path), **overrides)
-        return ZeroGraspPolicy(cfg, name=name)
-
-    return make
+# ----------------------------------------------------------------------- variants
+def _variant(name: str, weights_file: str = "zerograsp.safetensors", **overrides) -> ZeroGraspPolicy:
+    cfg = dataclasses.replace(ZeroGraspConfig(), weights=str(WEIGHTS_DIR / weights_file), **overrides)
+    return ZeroGraspPolicy(cfg, name=name)
 
 
-POLICY_VARIANTS: dict[str, tuple[str, dict]] = {
-    "zerograsp": ("zerograsp.safetensors", {}),
-    "zerograsp-depth-masks": ("zerograsp.safetensors", {"masks": "depth"}),
-    "zerograsp-no-refine": ("zerograsp.safetensors", {"refine": False}),
-    "zerograsp-no-collision": ("zerograsp.safetensors", {"collision": "none"}),
-    "zerograsp-depth-collision": ("zerograsp.safetensors", {"collision": "depth"}),
-    "octree-unet": ("octree_unet.safetensors", {"num_shape_samples": 0}),
-}
+# The installed policy names (entry points of ``zerograsp_env.policies`` in pyproject.toml).
+def zerograsp() -> ZeroGraspPolicy:
+    """The full ZeroGrasp policy with the shipped weights and the env's instance masks."""
+    return _variant("zerograsp")
 
-for _name, (_file, _over) in POLICY_VARIANTS.items():
-    register_policy(_name, _factory(_name, _file, **_over))
+
+def zerograsp_depth_masks() -> ZeroGraspPolicy:
+    """ZeroGrasp with its own instance masks from depth (:mod:`policy.instance_segmentation`)."""
+    return _variant("zerograsp-depth-masks", masks="depth")
+
+
+def zerograsp_no_refine() -> ZeroGraspPolicy:
+    """Ablation: no contact-based refinement of width and depth."""
+    return _variant("zerograsp-no-refine", refine=False)
+
+
+def zerograsp_no_collision() -> ZeroGraspPolicy:
+    """Ablation: no collision check."""
+    return _variant("zerograsp-no-collision", collision="none")
+
+
+def zerograsp_depth_collision() -> ZeroGraspPolicy:
+    """Ablation: collision check on the observed points only (as GSNet)."""
+    return _variant("zerograsp-depth-collision", collision="depth")
+
+
+def octree_unet() -> ZeroGraspPolicy:
+    """The same pipeline on the network trained without CVAE, multi-object encoder and occlusion fields."""
+    return _variant("octree-unet", "octree_unet.safetensors", num_shape_samples=0)

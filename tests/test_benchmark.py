@@ -1,6 +1,6 @@
 """The benchmark script runs and reports every figure (the figures themselves are not asserted)."""
 
-from zerograsp_env.benchmark import run_benchmark
+from zerograsp_env.evaluation.benchmark import run_benchmark
 
 KEYS = {
     "render_rgb_fps", "render_depth_fps", "render_segmentation_fps", "physics_steps_per_s",

@@ -7,7 +7,7 @@ import shutil
 import pytest
 
 import policy.compare as compare_mod
-from policy.compare import (
+from zerograsp_env.evaluation.compare import (
     CompareConfig,
     compare,
     library_key,
@@ -135,7 +135,7 @@ def _summary(objects):
 
 
 def test_known_graspable_columns_count_label_graspable_or_picked_objects():
-    from policy.compare import format_markdown_table, known_graspable, table_rows
+    from zerograsp_env.evaluation.compare import format_markdown_table, known_graspable, table_rows
 
     grasp = {"scenes": [{"scene": 0, "objects": [{"name": "a", "graspable": True}, {"name": "b", "graspable": False},
                                                  {"name": "c", "graspable": False}]}]}

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from zerograsp_env.evaluate import EvalConfig, evaluate, main
+from zerograsp_env.evaluation.evaluate import EvalConfig, evaluate, main
 
 SMALL = ["--width", "160", "--height", "120", "--quiet"]
 REPO = Path(__file__).resolve().parents[1]

@@ -8,7 +8,7 @@ import pytest
 from policy.data.dataset import GraspSceneDataset, SceneIndex
 from policy.data.generate import generate
 from policy.data.shards import Manifest, read_npz
-from policy.gripper_collision import check_grasps
+from zerograsp_env.hand import check_grasps
 from zerograsp_env.camera import depth_to_points_world
 from zerograsp_env.errors import ZeroGraspError
 from zerograsp_env.grasp import Grasp, actions_from_graspnet_array

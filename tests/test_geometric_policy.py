@@ -6,10 +6,11 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from policy.base import make_policy
+from zerograsp_env.policies import make_policy
 from policy.geometric import GeometricConfig, GeometricPolicy
 from zerograsp_env.camera import depth_to_points_world
-from zerograsp_env.grasp import MAX_WIDTH_M, invalid_action_reason
+from zerograsp_env.hand import MAX_OPENING_M
+from zerograsp_env.grasp import invalid_action_reason
 
 OBS_KEYS = ("rgb", "depth", "segmentation", "intrinsics", "cam_to_world", "robot_qpos")
 
@@ -55,7 +56,7 @@ def test_grasp_on_the_observed_object(scenes, policy):
         assert invalid_action_reason(g.to_action()) is None
         centroid = observed_centroid(obs, 1)
         assert np.linalg.norm(g.position_world_m - centroid) < 0.03, (name, g.position_world_m, centroid)
-        assert 0.0 < g.width_m <= MAX_WIDTH_M
+        assert 0.0 < g.width_m <= MAX_OPENING_M
         assert g.position_world_m[2] > 0.01, name  # TCP above the table
         assert g.approach_world[2] < 0.0, name  # approaches from above
         np.testing.assert_allclose(g.rotation_world.T @ g.rotation_world, np.eye(3), atol=1e-9)
@@ -102,7 +103,7 @@ def test_fallback_without_a_valid_grasp(scenes):
     assert invalid_action_reason(out.grasp.to_action()) is None
     # Nothing fits a 1 mm opening: top-down at the centroid of the mask, fully open.
     out = GeometricPolicy(GeometricConfig(max_object_width_m=0.001)).act(obs)
-    assert out.debug["fallback"] and out.grasp.width_m == MAX_WIDTH_M
+    assert out.debug["fallback"] and out.grasp.width_m == MAX_OPENING_M
     assert np.linalg.norm(out.grasp.position_world_m[:2] - observed_centroid(obs, 1)[:2]) < 0.02
     np.testing.assert_allclose(out.grasp.approach_world, [0.0, 0.0, -1.0])
     assert any(r == "too_wide" for _, r in out.rejected)
@@ -118,7 +119,7 @@ def test_picks_a_box_closed_loop(box_dir):
     env = gym.make("ZeroGraspPick-v0", num_objects=1, object_dir=box_dir, width=320, height=240)
     try:
         obs, _ = env.reset(seed=0)
-        pol = make_policy("geometric", env)
+        pol = make_policy("geometric")
         assert isinstance(pol, GeometricPolicy)
         out = pol.act(frozen_obs(obs))
         _, reward, terminated, _, info = env.step(out.grasp.to_action())

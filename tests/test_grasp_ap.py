@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from policy.base import PolicyOutput
-from policy.grasp_ap import (
+from zerograsp_env.policies import PolicyOutput
+from zerograsp_env.evaluation.grasp_ap import (
     APConfig,
     contact_quality,
     evaluate_items,
@@ -15,7 +15,8 @@ from policy.grasp_ap import (
     ranked_rows,
     summarize,
 )
-from zerograsp_env.grasp import PAD_HALF_LENGTH_M, Grasp, actions_from_graspnet_array
+from zerograsp_env.hand import PAD_HALF_LENGTH_M
+from zerograsp_env.grasp import Grasp, actions_from_graspnet_array
 
 MUS = (0.2, 0.4, 0.6, 0.8, 1.0, 1.2)
 #: Top-down, closing along world y (gripper z = x × y = world +x).

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from policy.graspability import load_label_records, scene_graspability
+from zerograsp_env.evaluation.graspability import load_label_records, scene_graspability
 from zerograsp_env.errors import ZeroGraspError
 
 TOP_DOWN = np.column_stack([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from policy.gripper_collision import HandGeometry, check_grasps
+from zerograsp_env.hand import HandGeometry, check_grasps
 
 TOP_DOWN = np.column_stack([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
 
@@ -88,7 +88,7 @@ def test_vectorised_counts_match_a_per_point_reference_for_random_poses():
 
 
 def test_backoff_lifts_a_grasp_out_of_the_table_and_keeps_the_object_between_the_pads():
-    from policy.gripper_collision import deepest_free_backoff
+    from zerograsp_env.hand import deepest_free_backoff
 
     small = _cube_points(np.array([0.5, 0.0, 0.01]), 0.02)  # 2 cm cube on the table
     P = np.array([[0.5, 0.0, 0.01]])  # TCP at the cube centre: fingertips 0.75 mm above the table
@@ -99,7 +99,7 @@ def test_backoff_lifts_a_grasp_out_of_the_table_and_keeps_the_object_between_the
 
 
 def test_backoff_cannot_free_a_grasp_through_an_obstacle_or_above_the_object():
-    from policy.gripper_collision import deepest_free_backoff
+    from zerograsp_env.hand import deepest_free_backoff
 
     cube = _cube_points(np.array([0.5, 0.0, 0.025]), 0.05)
     wall = _cube_points(np.array([0.5, 0.05, 0.06]), 0.02, n=3000, seed=1) + [0, 0, 0]

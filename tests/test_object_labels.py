@@ -15,10 +15,11 @@ from policy.data.object_labels import (
     signed_distance_m,
     surface_ground_truth,
 )
-from policy.gripper_collision import HandGeometry, check_grasps
+from zerograsp_env.hand import HandGeometry, check_grasps
 from zerograsp_env.builtin_objects import builtin_object_asset
 from zerograsp_env.errors import ZeroGraspError
-from zerograsp_env.grasp import PAD_HALF_LENGTH_M, actions_from_graspnet_array, matrix_from_quat_wxyz
+from zerograsp_env.hand import PAD_HALF_LENGTH_M
+from zerograsp_env.grasp import actions_from_graspnet_array, matrix_from_quat_wxyz
 from zerograsp_env.objects import make_object_asset
 
 HALF = 0.025  # half size of the 5 cm test cube [m]

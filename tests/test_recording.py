@@ -11,8 +11,8 @@ import pytest
 import zerograsp_env  # noqa: F401  (registers the env; loads pinocchio first)
 import gymnasium as gym
 
-from policy.base import PolicyOutput
-from policy.gripper_collision import HandGeometry
+from zerograsp_env.policies import PolicyOutput
+from zerograsp_env.hand import HandGeometry
 from zerograsp_env.grasp import Grasp
 from zerograsp_env.recording import TrialRecorder, gripper_line_strips
 

@@ -72,7 +72,7 @@ def test_weights_round_trip_and_clear_mismatch_errors(tmp_path):
 
 
 def test_reconstruction_evaluation_reports_both_methods(run):
-    from policy.evaluate_reconstruction import evaluate_reconstruction
+    from zerograsp_env.evaluation.reconstruction import evaluate_reconstruction
 
     root, out, _ = run
     res = evaluate_reconstruction(str(root), "val", str(out / "model.safetensors"), progress=False)

@@ -207,11 +207,11 @@ def test_shipped_weights_drive_the_policy_in_the_env(name):
     import gymnasium as gym
 
     import zerograsp_env  # noqa: F401
-    from policy.base import make_policy
+    from zerograsp_env.policies import make_policy
 
     env = gym.make("ZeroGraspPick-v0", num_objects=2, width=320, height=240)
     obs, _ = env.reset(seed=1)
-    policy = make_policy(name, env)
+    policy = make_policy(name)
     out = policy.act(obs)
     assert out.grasp is not None and not out.debug["fallback"]
     labels = set(np.unique(obs["segmentation"][obs["segmentation"] > 0]).tolist())
@@ -282,7 +282,7 @@ def test_a_grasp_into_the_table_is_backed_off_along_the_approach():
 def test_fallback_grasp_closes_across_the_narrow_side_of_the_largest_mask(yaw_deg):
     """A flat 12 x 4 cm rectangle seen top-down, turned by ``yaw_deg`` (a smaller mask beside it):
     the last-resort grasp goes down at its centre and closes along its 4 cm side."""
-    from policy.base import fallback_grasp
+    from zerograsp_env.policies import fallback_grasp
 
     yaw = np.radians(yaw_deg)
     long_axis, short_axis = np.array([np.cos(yaw), np.sin(yaw)]), np.array([-np.sin(yaw), np.cos(yaw)])

@@ -21,7 +21,7 @@ import numpy as np
 
 from .grasp import Grasp, R_GRIPPER_TCP
 from .ik import PandaIK
-from .robot import MAX_OPENING_M
+from .hand import MAX_OPENING_M
 from .robot_description import HOME_QPOS_RAD
 from .simulation import CellSimulation
 from .trajectory import CartesianPathError, JointLimits, JointTrajectory, plan_cartesian_line, plan_joint_motion

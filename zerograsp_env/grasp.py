@@ -24,10 +24,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from .hand import MAX_OPENING_M, PAD_HALF_LENGTH_M
+
 __all__ = [
     "ACTION_SIZE",
     "GRASPNET_ROW_SIZE",
-    "PAD_HALF_LENGTH_M",
+    "FINGER_SWAP",
     "R_GRIPPER_TCP",
     "Grasp",
     "action_from_pose",
@@ -36,17 +38,30 @@ __all__ = [
     "invalid_action_reason",
     "quat_wxyz_from_matrix",
     "matrix_from_quat_wxyz",
+    "rotation_angle_rad",
 ]
 
 ACTION_SIZE = 8
 GRASPNET_ROW_SIZE = 17
-#: Half the length of the Panda's rubber finger pads along the approach [m] (URDF: 18.5 mm pads).
-PAD_HALF_LENGTH_M = 0.00925
 #: Rotation taking vectors from the Panda TCP frame to the GraspNet gripper frame:
 #: TCP z = gripper x (approach), TCP y = gripper y (closing), TCP x = -gripper z.
 R_GRIPPER_TCP = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
 _QUAT_TOLERANCE = 1e-3
-MAX_WIDTH_M = 0.08
+
+
+#: Half turn about the approach (gripper x) axis: the same physical grasp with the fingers swapped.
+FINGER_SWAP = np.diag([1.0, -1.0, -1.0])
+
+
+def rotation_angle_rad(R_a: np.ndarray, R_b: np.ndarray, symmetric: bool = True) -> np.ndarray:
+    """Angle [rad] of the rotation between gripper frames (..., 3, 3) and (..., 3, 3).
+
+    With ``symmetric`` the smaller of the angles to ``R_b`` and to its finger-swapped twin.
+    """
+    tr = np.einsum("...ij,...ij->...", R_a, R_b)
+    if symmetric:
+        tr = np.maximum(tr, np.einsum("...ij,...ij->...", R_a, R_b @ FINGER_SWAP))
+    return np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
 
 
 def quat_wxyz_from_matrix(rotation: np.ndarray) -> np.ndarray:
@@ -129,8 +144,8 @@ def invalid_action_reason(action: np.ndarray) -> str | None:
     norm = float(np.linalg.norm(a[3:7]))
     if abs(norm - 1.0) > _QUAT_TOLERANCE:
         return f"quaternion norm {norm:.6f} is not 1 (tolerance {_QUAT_TOLERANCE})"
-    if not 0.0 <= a[7] <= MAX_WIDTH_M:
-        return f"width {a[7]:.4f} m outside [0, {MAX_WIDTH_M}] m"
+    if not 0.0 <= a[7] <= MAX_OPENING_M:
+        return f"width {a[7]:.4f} m outside [0, {MAX_OPENING_M}] m"
     return None
 
 
@@ -157,7 +172,7 @@ def actions_from_graspnet_array(rows: np.ndarray) -> np.ndarray:
     tcp = g[:, 13:16] + (g[:, 3:4] - PAD_HALF_LENGTH_M) * approach
     quats = Rotation.from_matrix(rot).as_quat(scalar_first=True)
     quats[quats[:, 0] < 0] *= -1
-    width = np.clip(g[:, 1:2], 0.0, MAX_WIDTH_M)
+    width = np.clip(g[:, 1:2], 0.0, MAX_OPENING_M)
     return np.concatenate([tcp, quats, width], axis=1).astype(np.float32)
 
 

@@ -15,7 +15,8 @@ from .camera import CameraConfig, CameraRenderer, DepthNoiseConfig, apply_depth_
 from .clutter import ClutterConfig, drop_and_settle
 from .errors import PhysicsError, ZeroGraspError
 from .executor import ExecutionConfig, ExecutionResult, GraspExecutor
-from .grasp import ACTION_SIZE, MAX_WIDTH_M, Grasp, invalid_action_reason
+from .grasp import ACTION_SIZE, Grasp, invalid_action_reason
+from .hand import MAX_OPENING_M
 from .ik import PandaIK
 from .object_pool import ObjectPool
 from .objects import ObjectAsset, ObjectLoadConfig
@@ -162,7 +163,7 @@ class ZeroGraspPickEnv(gym.Env):
             }
         )
         low = np.array([-1.5, -1.5, -0.5, -1, -1, -1, -1, 0.0], dtype=np.float32)
-        high = np.array([1.5, 1.5, 1.5, 1, 1, 1, 1, MAX_WIDTH_M], dtype=np.float32)
+        high = np.array([1.5, 1.5, 1.5, 1, 1, 1, 1, MAX_OPENING_M], dtype=np.float32)
         self.action_space = spaces.Box(low, high, (ACTION_SIZE,), np.float32)
 
         self.sim: CellSimulation | None = None

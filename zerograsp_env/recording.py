@@ -48,8 +48,8 @@ import rerun as rr
 import rerun.blueprint as rrb
 import trimesh
 
-from policy.base import PolicyOutput
-from policy.gripper_collision import HandGeometry
+from zerograsp_env.policies import PolicyOutput
+from zerograsp_env.hand import HandGeometry
 
 from .camera import depth_to_points_world, project_points
 from .grasp import Grasp

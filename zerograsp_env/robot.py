@@ -20,6 +20,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from .hand import MAX_OPENING_M
 from .robot_description import (
     ARM_JOINT_NAMES,
     FINGER_JOINT_NAMES,
@@ -33,7 +34,6 @@ __all__ = [
     "ARM_KV",
     "ARM_FORCE_LIMIT_NM",
     "MAX_FINGER_FORCE_N",
-    "MAX_OPENING_M",
     "FINGER_ACTUATOR",
     "ROBOT_COLLISION_GROUP",
     "VISUAL_GROUP",
@@ -46,8 +46,6 @@ ARM_KV = np.array([450.0, 450.0, 350.0, 350.0, 200.0, 200.0, 200.0])
 ARM_FORCE_LIMIT_NM = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
 #: Continuous grasp force of the Franka Hand [N] (per finger, i.e. the squeeze force).
 MAX_FINGER_FORCE_N = 70.0
-#: Maximum distance between the finger pads [m].
-MAX_OPENING_M = 0.08
 FINGER_ACTUATOR = "fingers"
 ROBOT_COLLISION_GROUP = 3
 VISUAL_GROUP = 2

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .backends import BACKENDS, run_tasks
+from zerograsp_env.parallel import BACKENDS, run_tasks
 from .library import LibraryConfig, ObjectLibrary
 from .object_store import ObjectStoreConfig, ensure_object_record, load_object_record
 from .scenes import SceneConfig, render_scene, scene_grasp_labels

@@ -49,7 +49,8 @@ import mujoco
 import numpy as np
 
 from zerograsp_env.errors import ZeroGraspError
-from zerograsp_env.grasp import MAX_WIDTH_M, R_GRIPPER_TCP
+from zerograsp_env.hand import MAX_OPENING_M
+from zerograsp_env.grasp import R_GRIPPER_TCP
 from zerograsp_env.objects import ObjectAsset
 from zerograsp_env.robot import FINGER_ACTUATOR, build_robot_spec
 from zerograsp_env.robot_description import FINGER_JOINT_NAMES, HAND_FRAME, TCP_FRAME
@@ -186,7 +187,7 @@ class HandValidator:
         mujoco.mj_setConst(m, d)  # invweight0 etc. (constraint scaling) for the new hand pose
         identity = np.array([1.0, 0.0, 0.0, 0.0])
         mujoco.mj_resetData(m, d)
-        half_open = 0.5 * min(span_m + cfg.open_margin_m, MAX_WIDTH_M)
+        half_open = 0.5 * min(span_m + cfg.open_margin_m, MAX_OPENING_M)
         d.qpos[self._obj_qadr : self._obj_qadr + 7] = [0, 0, 0, *identity]
         d.qpos[self._hand_qadr : self._hand_qadr + 7] = [0, 0, 0, *identity]
         for a in self._finger_qadr:

@@ -57,9 +57,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import trimesh
 
-from policy.gripper_collision import HandGeometry
+from zerograsp_env.hand import HandGeometry
 from zerograsp_env.errors import ZeroGraspError
-from zerograsp_env.grasp import GRASPNET_ROW_SIZE, MAX_WIDTH_M, PAD_HALF_LENGTH_M
+from zerograsp_env.grasp import GRASPNET_ROW_SIZE
+from zerograsp_env.hand import MAX_OPENING_M, PAD_HALF_LENGTH_M
 from zerograsp_env.objects import ObjectAsset
 
 __all__ = [
@@ -112,7 +113,7 @@ class ObjectLabelConfig:
     angles: int = 12
     depths_m: tuple[float, ...] = (0.01, 0.02, 0.03, 0.04)
     friction_coefficients: tuple[float, ...] = (0.2, 0.4, 0.6, 0.8, 1.0, 1.2)
-    max_width_m: float = MAX_WIDTH_M
+    max_width_m: float = MAX_OPENING_M
     min_width_m: float = 0.001
     width_margin_m: float = 0.01
     pad_edge_margin_m: float = 0.002
@@ -221,7 +222,7 @@ class GraspSet:
 
     def openings_m(self, width_margin_m: float = 0.01) -> np.ndarray:
         """(G,) hand opening before closing [m]: span + margin, at most 0.08 m."""
-        return np.minimum(self.widths_m + width_margin_m, MAX_WIDTH_M)
+        return np.minimum(self.widths_m + width_margin_m, MAX_OPENING_M)
 
     def to_graspnet_rows(
         self, object_id: int, score: np.ndarray | None = None, width_margin_m: float = 0.01

@@ -16,7 +16,7 @@ import mujoco
 import numpy as np
 from scipy.spatial import cKDTree
 
-from policy.gripper_collision import check_grasps
+from zerograsp_env.hand import check_grasps
 from zerograsp_env.camera import (
     CameraConfig,
     CameraRenderer,

@@ -18,7 +18,7 @@ from zerograsp_env.grasp import Grasp
 from zerograsp_env.ik import IKConfig, PandaIK
 from zerograsp_env.trajectory import CartesianPathError, plan_cartesian_line
 
-from .grasp_nms import FINGER_SWAP
+from .grasp import FINGER_SWAP
 
 __all__ = ["ReachabilityChecker"]
 

@@ -47,8 +47,8 @@ def run_benchmark(repeats: int = 20, attempts: int = 6, seed: int = 0) -> dict:
     import zerograsp_env  # noqa: F401
     from policy.oracle import OraclePolicy
 
-    from .robot_description import HOME_QPOS_RAD
-    from .trajectory import JointLimits, plan_cartesian_line, plan_joint_motion
+    from zerograsp_env.robot_description import HOME_QPOS_RAD
+    from zerograsp_env.trajectory import JointLimits, plan_cartesian_line, plan_joint_motion
 
     env = gym.make("ZeroGraspPick-v0", num_objects=4)
     env.reset(seed=seed)
@@ -82,13 +82,13 @@ def run_benchmark(repeats: int = 20, attempts: int = 6, seed: int = 0) -> dict:
         lambda: plan_cartesian_line(ik, HOME_QPOS_RAD, T_goal), max(3, repeats // 4)
     )
 
-    policy = OraclePolicy(u.privileged_objects)
+    policy = OraclePolicy()
     walls, sims, plans = [], [], []
     obs, _ = env.reset(seed=seed)
     first_obs = obs  # all 4 objects visible: the network is timed on this one
     policy.reset(seed)
     for _ in range(attempts):
-        grasp = policy.act(obs).grasp
+        grasp = policy.act(obs, u.privileged_objects()).grasp
         if grasp is None:
             break
         obs, _, terminated, truncated, info = env.step(grasp.to_action())

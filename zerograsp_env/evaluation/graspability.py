@@ -44,7 +44,7 @@ import numpy as np
 from zerograsp_env.errors import ZeroGraspError
 from zerograsp_env.grasp import Grasp
 
-from .gripper_collision import deepest_free_backoff
+from zerograsp_env.hand import deepest_free_backoff
 
 __all__ = [
     "GraspabilityConfig",
@@ -109,7 +109,7 @@ def load_label_records(labels_dir: str | Path, names: Sequence[str]) -> dict[str
     Raises:
         ZeroGraspError: A record is missing (names the file and the command that makes it).
     """
-    from .data.object_store import load_object_record, object_record_path
+    from policy.data.object_store import load_object_record, object_record_path
 
     records = {}
     for name in dict.fromkeys(names):
@@ -142,7 +142,7 @@ def scene_graspability(
     """
     import trimesh
 
-    from .data.scenes import grasp_set_from_record
+    from policy.data.scenes import grasp_set_from_record
 
     rng = np.random.default_rng(config.seed)
     surfaces = []
@@ -191,9 +191,9 @@ def graspability_for_scenes(eval_cfg, labels_dir: str | Path, config: Graspabili
     """
     from tqdm import tqdm
 
-    from zerograsp_env.evaluate import _make_env
+    from zerograsp_env.evaluation.evaluate import _make_env
 
-    from .reachability import ReachabilityChecker
+    from zerograsp_env.reachability import ReachabilityChecker
 
     env = _make_env(eval_cfg)
     planner = ReachabilityChecker()
@@ -223,7 +223,7 @@ def graspability_for_scenes(eval_cfg, labels_dir: str | Path, config: Graspabili
 
 
 def main(argv: list[str] | None = None) -> int:
-    from zerograsp_env.evaluate import EvalConfig
+    from zerograsp_env.evaluation.evaluate import EvalConfig
 
     from .compare import CompareConfig, _check_objects, _resolve_objects
 

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from zerograsp_env.errors import ZeroGraspError
-from zerograsp_env.evaluate import EvalConfig, evaluate
+from zerograsp_env.evaluation.evaluate import EvalConfig, evaluate
 
 __all__ = [
     "DEFAULT_POLICIES",
@@ -76,7 +76,7 @@ class CompareConfig:
     """One comparison run.
 
     Attributes:
-        policies: Policy names (see ``policy.base.policy_names()``), in table order.
+        policies: Policy names (see :func:`zerograsp_env.policies.policy_names`, or ``module:Class``), in table order.
         scenes: Scenes per policy (scene i uses seed ``seed + i``).
         objects: ``"test"`` / ``"val"`` / ``"train"`` (a split of the object library),
             ``"builtin"`` (the env's built-in set) or a folder of mesh files.
@@ -121,8 +121,8 @@ def library_key(config=None) -> str:
     """
     from zerograsp_env.cache import content_hash
 
-    from .data import library, shapes
-    from .data.library import LibraryConfig
+    from policy.data import library, shapes
+    from policy.data.library import LibraryConfig
 
     config = config or LibraryConfig()
     code = b"".join(Path(m.__file__).read_bytes() for m in (shapes, library))
@@ -152,7 +152,7 @@ def prepare_library_split(split: str = "test", config=None, workers: int = 2, pr
     """
     from zerograsp_env.cache import cache_dir
 
-    from .data.library import SPLITS, LibraryConfig, ObjectLibrary
+    from policy.data.library import SPLITS, LibraryConfig, ObjectLibrary
 
     if split not in SPLITS:
         raise ZeroGraspError(f"unknown split {split!r}; available: {list(SPLITS)}")
@@ -203,7 +203,7 @@ def _decompose(paths: list[Path], workers: int, progress: bool) -> dict[str, str
 
     from zerograsp_env.objects import ObjectLoadConfig
 
-    from .data.library import _decompose_one, _init_worker
+    from policy.data.library import _decompose_one, _init_worker
 
     load_config = ObjectLoadConfig(scale="keep")  # what the env uses for object_dir files
     jobs = [(str(p), p.stem, load_config) for p in paths]
@@ -228,7 +228,7 @@ def _decompose(paths: list[Path], workers: int, progress: bool) -> dict[str, str
 
 
 def _check_objects(spec: str) -> None:
-    from .data.library import SPLITS
+    from policy.data.library import SPLITS
 
     if spec == "builtin" or spec in SPLITS:
         return
@@ -240,7 +240,7 @@ def _check_objects(spec: str) -> None:
 
 def _resolve_objects(cfg: CompareConfig, progress: bool) -> tuple[str | None, str, dict]:
     """(object_dir for EvalConfig, object_scale, description of the objects)."""
-    from .data.library import SPLITS, LibraryConfig
+    from policy.data.library import SPLITS, LibraryConfig
 
     if cfg.objects == "builtin":
         return None, cfg.object_scale, {"source": "builtin"}
@@ -268,14 +268,12 @@ def check_policies(names) -> None:
     Raises:
         ZeroGraspError: An unknown or empty name list; the message lists the available names.
     """
-    from .base import policy_names
+    from zerograsp_env.policies import check_policy_name, policy_names
 
-    available = policy_names()
     if not names:
-        raise ZeroGraspError(f"no policy given; available: {available}")
-    unknown = [n for n in names if n not in available]
-    if unknown:
-        raise ZeroGraspError(f"unknown policy {', '.join(map(repr, unknown))}; available: {available}")
+        raise ZeroGraspError(f"no policy given; available: {policy_names()}")
+    for name in names:
+        check_policy_name(name)
 
 
 def _eval_config(cfg: CompareConfig, policy: str, object_dir: str | None, object_scale: str) -> EvalConfig:
@@ -609,7 +607,7 @@ def _parse_policies(text: str) -> tuple[str, ...]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from zerograsp_env.evaluate import _parse_range
+    from zerograsp_env.evaluation.evaluate import _parse_range
 
     p = argparse.ArgumentParser(prog="python -m policy.compare", description=__doc__.split("\n")[0])
     p.add_argument("--policies", type=_parse_policies, default=DEFAULT_POLICIES,

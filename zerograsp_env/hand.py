@@ -19,7 +19,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["BackoffResult", "CollisionResult", "HandGeometry", "check_grasps", "deepest_free_backoff"]
+__all__ = [
+    "MAX_OPENING_M",
+    "PAD_HALF_LENGTH_M",
+    "BackoffResult",
+    "CollisionResult",
+    "HandGeometry",
+    "check_grasps",
+    "deepest_free_backoff",
+]
+
+#: Widest finger opening of the Franka Hand [m] (the distance between the two pads).
+MAX_OPENING_M = 0.08
+#: Half the length of the Panda's rubber finger pads along the approach [m] (URDF: 18.5 mm
+#: pads): the pad centre (the TCP) lies this far behind the fingertips.
+PAD_HALF_LENGTH_M = 0.00925
 
 
 @dataclass(frozen=True)
@@ -38,7 +52,7 @@ class HandGeometry:
         wrist_half_width_m: Half size of the approach slab across the approach.
     """
 
-    pad_half_length_m: float = 0.00925
+    pad_half_length_m: float = PAD_HALF_LENGTH_M
     finger_length_m: float = 0.054
     finger_thickness_m: float = 0.012
     finger_height_m: float = 0.02

@@ -72,15 +72,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from zerograsp_env.grasp import (
-    GRASPNET_ROW_SIZE,
-    MAX_WIDTH_M,
-    PAD_HALF_LENGTH_M,
-    graspnet_array_from_grasps,
-)
-
-from .grasp_nms import grasp_nms
-from .gripper_collision import HandGeometry, check_grasps
+from policy.grasp_nms import grasp_nms
+from zerograsp_env.grasp import GRASPNET_ROW_SIZE, graspnet_array_from_grasps
+from zerograsp_env.hand import MAX_OPENING_M, PAD_HALF_LENGTH_M, HandGeometry, check_grasps
 
 __all__ = [
     "FRICTION_COEFFICIENTS",
@@ -298,7 +292,7 @@ def grasp_poses(rows: np.ndarray, open_margin_m: float = 0.0) -> tuple[np.ndarra
                 f"found {len(bad)} that are not, e.g. row {int(bad[0])}"
             )
     tcp = g[:, 13:16] + (g[:, 3:4] - PAD_HALF_LENGTH_M) * R[:, :, 0]
-    opening = np.clip(g[:, 1] + open_margin_m, 0.0, MAX_WIDTH_M)
+    opening = np.clip(g[:, 1] + open_margin_m, 0.0, MAX_OPENING_M)
     return tcp, R, opening
 
 
@@ -565,7 +559,7 @@ def ranked_rows(policy, obs: dict) -> np.ndarray:
 # ------------------------------------------------------------------------------- dataset
 def home_robot_qpos() -> np.ndarray:
     """(9,) the robot's home configuration: 7 arm joints [rad] + 2 finger joints (open) [m]."""
-    from zerograsp_env.robot import MAX_OPENING_M
+    from zerograsp_env.hand import MAX_OPENING_M
     from zerograsp_env.robot_description import HOME_QPOS_RAD
 
     return np.concatenate([HOME_QPOS_RAD, [MAX_OPENING_M / 2, MAX_OPENING_M / 2]]).astype(np.float64)
@@ -692,14 +686,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.scenes < 1:
         p.error(f"--scenes must be >= 1, found {args.scenes}")
 
-    from policy.base import make_policy
+    from zerograsp_env.policies import make_policy
     from policy.data.dataset import GraspSceneDataset
 
     names = [n.strip() for n in args.policies.split(",") if n.strip()]
     config = APConfig(open_margin_m=args.open_margin)
     try:
         # min_visible_pixels=0: every placed object is ground truth, seen in this view or not.
-        policies = {n: make_policy(n, None) for n in names}
+        policies = {n: make_policy(n) for n in names}
         ds = GraspSceneDataset(args.data, args.split, noisy_depth=not args.clean_depth, min_visible_pixels=0)
     except ZeroGraspError as exc:
         print(f"error: {exc}", file=sys.stderr)

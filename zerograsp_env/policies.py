@@ -1,0 +1,171 @@
+"""The policy interface: what a grasp policy is, what it returns, and how one is found by name.
+
+A policy is any object with a ``name``, ``reset(seed)`` and ``act(obs) -> PolicyOutput``
+(:class:`Policy`). It sees only the observation of the env. A *privileged* policy (the
+``oracle``) sets ``privileged = True`` and receives the simulator's ground truth through an
+explicit second argument, ``act(obs, ground_truth)``, where ``ground_truth`` is
+``ZeroGraspPickEnv.privileged_objects()``; it never holds the env.
+
+Policies are found by name through the entry-point group :data:`ENTRY_POINT_GROUP`
+(``zerograsp_env.policies``). A package of your own adds one in its ``pyproject.toml``::
+
+    [project.entry-points."zerograsp_env.policies"]
+    my-policy = "my_package.my_module:MyPolicy"
+
+The entry point is a callable (a class or a factory) taking no arguments. Without installing
+anything, ``module:attribute`` (``my_package.my_module:MyPolicy``) names one directly. See
+``examples/custom_policy.py``.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass, field
+from importlib.metadata import entry_points
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from .camera import depth_to_points_world
+from .errors import ZeroGraspError
+from .grasp import Grasp
+from .hand import MAX_OPENING_M
+
+__all__ = [
+    "ENTRY_POINT_GROUP",
+    "Policy",
+    "PolicyOutput",
+    "check_policy_name",
+    "fallback_grasp",
+    "is_privileged",
+    "make_policy",
+    "policy_names",
+]
+
+#: Entry-point group under which packages register policies.
+ENTRY_POINT_GROUP = "zerograsp_env.policies"
+
+
+@dataclass
+class PolicyOutput:
+    """What a policy decided for one attempt.
+
+    Attributes:
+        grasp: The grasp to execute (world frame), or None if the policy found nothing.
+        candidates: Grasps considered, best first (for display); may include the chosen one.
+        rejected: Grasps rejected, with the reason (for display): ``[(grasp, reason), ...]``.
+        points_world_m: (N, 3) point cloud the policy reasoned on, if any (for display).
+        debug: Free-form extras (timings, per-stage counts).
+        masks: (H, W) int instance labels the policy used, if any (for display).
+        reconstructions: Per object ``{"label", "points_world_m" (M, 3), ...}`` the policy
+            reconstructed, if any (for display).
+        refined: Grasps after a refinement stage, if any (for display).
+    """
+
+    grasp: Grasp | None
+    candidates: list[Grasp] = field(default_factory=list)
+    rejected: list[tuple[Grasp, str]] = field(default_factory=list)
+    points_world_m: Any = None
+    debug: dict = field(default_factory=dict)
+    masks: Any = None
+    reconstructions: list = field(default_factory=list)
+    refined: list[Grasp] = field(default_factory=list)
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """A grasp policy: observation in, one grasp out.
+
+    A privileged policy also sets ``privileged = True`` and takes ``act(obs, ground_truth)``.
+    """
+
+    name: str
+
+    def reset(self, seed: int | None = None) -> None:
+        """Start a new episode (clear per-episode memory, reseed)."""
+
+    def act(self, obs: dict) -> PolicyOutput:
+        """Choose a grasp from an observation of ``ZeroGraspPick-v0``."""
+
+
+def _entry_points() -> dict:
+    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def policy_names() -> list[str]:
+    """Names of the installed policies (entry points of :data:`ENTRY_POINT_GROUP`)."""
+    return sorted(_entry_points())
+
+
+def _load_spec(spec: str):
+    module_name, _, attr = spec.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise ZeroGraspError(f"policy {spec!r}: cannot import module {module_name!r}: {exc}") from exc
+    try:
+        return getattr(module, attr)
+    except AttributeError:
+        raise ZeroGraspError(f"policy {spec!r}: module {module_name!r} has no attribute {attr!r}") from None
+
+
+def check_policy_name(name: str) -> None:
+    """Raise :class:`ZeroGraspError` unless ``name`` is an installed policy or a ``module:attr`` spec.
+
+    Does not import anything for installed names (cheap); a spec is imported to be checked.
+    """
+    if ":" in name:
+        _load_spec(name)
+    elif name not in _entry_points():
+        raise ZeroGraspError(f"unknown policy {name!r}; available: {', '.join(policy_names())} (or module:Class)")
+
+
+def make_policy(name: str) -> Policy:
+    """Build the policy ``name``: an installed name (see :func:`policy_names`) or ``module:attr``.
+
+    Raises:
+        ZeroGraspError: Unknown name (the message lists the installed ones), a spec that does
+            not import, or an object that is not a policy.
+    """
+    check_policy_name(name)
+    factory = _load_spec(name) if ":" in name else _entry_points()[name].load()
+    policy = factory()
+    if not isinstance(policy, Policy):
+        raise ZeroGraspError(f"policy {name!r}: {factory!r}() returned {type(policy).__name__}, "
+                             "which lacks name / reset / act")
+    return policy
+
+
+def is_privileged(policy: Policy) -> bool:
+    """Whether ``policy.act`` takes the simulator's ground truth as a second argument."""
+    return bool(getattr(policy, "privileged", False))
+
+
+def fallback_grasp(obs: dict, masks: np.ndarray | None = None) -> Grasp | None:
+    """A last-resort grasp when a policy finds none: top-down, fully open, at the centroid of
+    the largest visible object mask, 2 cm below the highest of its observed points, closing
+    across the narrow side of the mask's points (their minor horizontal principal axis).
+
+    Args:
+        obs: The observation (``depth``, ``intrinsics``, ``cam_to_world`` and, unless
+            ``masks`` is given, ``segmentation``).
+        masks: (H, W) int instance labels to use instead of ``obs["segmentation"]``.
+
+    Returns:
+        The grasp (world frame), or None when no object is visible.
+    """
+    seg = np.asarray(obs["segmentation"] if masks is None else masks)
+    labels, counts = np.unique(seg[seg > 0], return_counts=True)
+    if len(labels) == 0:
+        return None
+    mask = seg == labels[np.argmax(counts)]
+    pts = depth_to_points_world(obs["depth"], obs["intrinsics"], obs["cam_to_world"], mask)
+    if len(pts) == 0:
+        return None
+    center = pts.mean(axis=0)
+    center[2] = max(0.015, pts[:, 2].max() - 0.02)
+    xy = pts[:, :2] - center[:2]
+    minor = np.linalg.eigh(xy.T @ xy)[1][:, 0] if len(pts) >= 3 else np.array([0.0, 1.0])
+    down, closing = np.array([0.0, 0.0, -1.0]), np.array([minor[0], minor[1], 0.0])
+    rotation = np.column_stack([down, closing, np.cross(down, closing)])
+    return Grasp(center, rotation, MAX_OPENING_M, score=0.0)
