@@ -33,7 +33,7 @@ test: setup
 	$(PY) -m pytest -q tests
 
 benchmark: setup
-	$(PY) -m zerograsp_env.benchmark --json runs/benchmark.json
+	$(PY) -m zerograsp_env.evaluation.benchmark --json runs/benchmark.json
 
 clean:
 	rm -rf $(VENV) runs

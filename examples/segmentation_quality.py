@@ -24,7 +24,6 @@ as ``object_dir``; on a fresh machine its first run also computes the CoACD deco
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import os
 import sys
@@ -45,12 +44,44 @@ from policy.instance_segmentation import (
     instance_iou,
     segment_instances,
 )
+from zerograsp_env.cli import command, config_from_args, config_parser
+from zerograsp_env.errors import ZeroGraspError
 
 VARIANTS: dict[str, tuple[DepthSegmentationConfig, bool]] = {
     "depth (default)": (DepthSegmentationConfig(), False),
     "depth, no crease split": (DepthSegmentationConfig(crease_ratio=None), False),
     "depth + colour (rgb)": (DepthSegmentationConfig(), True),
 }
+
+
+@dataclasses.dataclass(frozen=True)
+class SegmentationQualityConfig:
+    """Settings of the comparison (one command-line option each).
+
+    Attributes:
+        seeds: Number of env resets (one image each).
+        first_seed: Seed of the first reset.
+        width, height: Image size [px].
+        depth_noise: Stereo-like depth noise in the env.
+        object_dir: Mesh folder instead of the built-in objects.
+        library_test: Use the object library's test split.
+        min_visible: Objects are counted from this many visible pixels (at 640x480, scaled).
+    """
+
+    seeds: int = 20
+    first_seed: int = 0
+    width: int = 640
+    height: int = 480
+    depth_noise: bool = False
+    object_dir: str | None = None
+    library_test: bool = False
+    min_visible: int = 100
+
+    def __post_init__(self) -> None:
+        if self.seeds < 1:
+            raise ZeroGraspError(f"--seeds must be >= 1, got {self.seeds}")
+        if self.object_dir and self.library_test:
+            raise ZeroGraspError("give --object-dir or --library-test, not both")
 
 
 @dataclasses.dataclass
@@ -90,34 +121,28 @@ class Tally:
         )
 
 
-def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--seeds", type=int, default=20, help="number of env resets")
-    ap.add_argument("--first-seed", type=int, default=0)
-    ap.add_argument("--width", type=int, default=640)
-    ap.add_argument("--height", type=int, default=480)
-    ap.add_argument("--depth-noise", action="store_true", help="stereo-like depth noise in the env")
-    ap.add_argument("--object-dir", type=Path, default=None, help="mesh folder instead of the built-in set")
-    ap.add_argument("--library-test", action="store_true", help="use the object library's test split")
-    ap.add_argument("--min-visible", type=int, default=100, help="objects counted from this many px (640x480)")
-    args = ap.parse_args(argv)
+@command
+def main(argv: list[str] | None = None) -> int:
+    parser = config_parser(SegmentationQualityConfig, prog="segmentation_quality.py",
+                           description=__doc__.split("\n")[0])
+    cfg = config_from_args(SegmentationQualityConfig, parser.parse_args(argv))
 
     tmp = None
-    object_dir = args.object_dir
-    if args.library_test:
+    object_dir = Path(cfg.object_dir) if cfg.object_dir else None
+    if cfg.library_test:
         from policy.data.library import ObjectLibrary
 
         tmp = tempfile.TemporaryDirectory(prefix="zg_library_")
         ObjectLibrary().export(tmp.name, split="test")
         object_dir = Path(tmp.name) / "test"
     env = gym.make(
-        "ZeroGraspPick-v0", object_dir=object_dir, depth_noise=args.depth_noise, width=args.width, height=args.height
+        "ZeroGraspPick-v0", object_dir=object_dir, depth_noise=cfg.depth_noise, width=cfg.width, height=cfg.height
     )
-    min_visible = max(1, round(args.min_visible * args.width * args.height / (640 * 480)))
+    min_visible = max(1, round(cfg.min_visible * cfg.width * cfg.height / (640 * 480)))
     tallies = {name: Tally() for name in VARIANTS}
     n_objects = 0
     try:
-        for seed in range(args.first_seed, args.first_seed + args.seeds):
+        for seed in range(cfg.first_seed, cfg.first_seed + cfg.seeds):
             obs, _ = env.reset(seed=seed)
             truth = obs["segmentation"]
             n_objects += int((np.bincount(truth.ravel())[1:] >= min_visible).sum())
@@ -133,10 +158,10 @@ def main(argv: list[str] | None = None) -> None:
         if tmp is not None:
             tmp.cleanup()
 
-    source = "library test split" if args.library_test else (str(object_dir) if object_dir else "built-in objects")
+    source = "library test split" if cfg.library_test else (str(object_dir) if object_dir else "built-in objects")
     print(
-        f"{args.seeds} scenes (seeds {args.first_seed}..{args.first_seed + args.seeds - 1}), {source}, "
-        f"{args.width}x{args.height}, depth noise {'on' if args.depth_noise else 'off'}, "
+        f"{cfg.seeds} scenes (seeds {cfg.first_seed}..{cfg.first_seed + cfg.seeds - 1}), {source}, "
+        f"{cfg.width}x{cfg.height}, depth noise {'on' if cfg.depth_noise else 'off'}, "
         f"{n_objects} objects with >= {min_visible} visible px"
     )
     print(
@@ -145,7 +170,8 @@ def main(argv: list[str] | None = None) -> None:
     )
     for name, tally in tallies.items():
         print(tally.row(name))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

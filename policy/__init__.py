@@ -1,5 +1,50 @@
-"""Grasp policies: baselines (oracle, geometric) and, later, the ZeroGrasp network.
+"""Grasp policies: baselines (oracle, geometric) and the ZeroGrasp network.
 
 Policies see only what a real robot sees (the observation dict of ``ZeroGraspPick-v0``);
 the ``oracle`` is the one documented exception (privileged simulator state).
+
+Why this package loads Triton: the network's ocnn imports Triton (installed with torch), whose
+``libtriton.so`` bundles its own LLVM. Mesa's software renderer (llvmpipe, used by EGL and
+OSMesa without a GPU) loads the system's ``libLLVM`` into the process's global symbol scope
+(OSMesa at ``import mujoco``, EGL at the first renderer), and from then on Triton's static
+initialisers bind to that LLVM's symbols and segfault while loading (checked: triton 3.8,
+torch 2.14, Mesa's libLLVM-15; closing the renderer does not help). Every policy import passes
+through here, so :func:`load_triton` runs before any network code: before any renderer it is a
+plain import; after one, Triton is loaded with ``RTLD_DEEPBIND`` so that it binds to its own
+LLVM first. Either way a policy can be imported before or after the env renders.
 """
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import sys
+
+__all__ = ["load_triton"]
+
+
+def _shared_llvm_loaded() -> bool:
+    """Whether a shared ``libLLVM`` (Mesa's llvmpipe) is mapped into this process (Linux)."""
+    try:
+        with open("/proc/self/maps") as maps:
+            return any("libLLVM" in line for line in maps)
+    except OSError:
+        return False
+
+
+def load_triton() -> None:
+    """Import Triton, if it is installed, in a way that cannot crash (see the module docstring)."""
+    if "triton" in sys.modules or importlib.util.find_spec("triton") is None:
+        return
+    if not (_shared_llvm_loaded() and hasattr(os, "RTLD_DEEPBIND")):
+        import triton  # noqa: F401
+        return
+    flags = sys.getdlopenflags()
+    sys.setdlopenflags(flags | os.RTLD_DEEPBIND)  # Triton's own LLVM before the one already loaded
+    try:
+        import triton  # noqa: F401
+    finally:
+        sys.setdlopenflags(flags)
+
+
+load_triton()

@@ -45,7 +45,8 @@ class ContactRefinementConfig:
         contact_band_m: Points within this of an extreme (along y) count as that contact; their
             mean approach coordinate is the contact's depth.
         max_span_m: A contact span (object width between the pads) above this is ``too_wide``:
-            the hand opens to 0.08 m, so 0.074 leaves 3 mm a side, as ``geometric`` does.
+            the hand opens to ``MAX_OPENING_M`` (8 cm), so 0.074 leaves 3 mm a side, as
+            ``geometric`` does.
         min_points: Fewer slab points than this: ``empty`` (the paper's 10-point rule).
         min_quality: Contact quality below this: ``not_antipodal`` (cos(atan(0.5)) = 0.89 is
             force closure at friction 0.5; with normals only).

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from zerograsp_env.camera import transform_points
 from zerograsp_env.grasp import GRASPNET_ROW_SIZE, Grasp
 from zerograsp_env.hand import PAD_HALF_LENGTH_M
 
@@ -164,7 +165,7 @@ def decode_grasps(
     R_cam = np.stack([x, y, np.cross(x, y)], axis=2)
     Rw = T[:3, :3]
     return GraspCandidates(
-        positions_m=tcp_cam @ Rw.T + T[:3, 3],
+        positions_m=transform_points(tcp_cam, T),
         rotations=np.einsum("ij,gjk->gik", Rw, R_cam),
         widths_m=w,
         depths_m=d,

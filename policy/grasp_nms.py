@@ -15,6 +15,7 @@ from zerograsp_env.grasp import FINGER_SWAP, rotation_angle_rad
 
 __all__ = ["FINGER_SWAP", "grasp_nms", "rotation_angle_rad"]
 
+
 def grasp_nms(
     positions_m: np.ndarray,
     rotations: np.ndarray,

@@ -9,9 +9,11 @@ Algorithm: sample surface points of every remaining object; cast a ray inwards a
 negated normal to find the opposite surface; keep antipodal pairs (both normals within the
 friction cone of the closing line, width below the hand's opening); for each pair try
 approach directions perpendicular to the closing line, preferring top-down ones; reject
-grasps whose hand boxes hold points of any object or dip into the table; rank by
-(top-down-ness, antipodality, closeness to the centre of mass); return the best one that IK
-can reach (grasp and pre-grasp).
+grasps whose hand boxes hold points of any object or dip into the table
+(:func:`zerograsp_env.hand.check_grasps`); rank by (top-down-ness, antipodality, closeness to
+the centre of mass); return the best one the executor can plan
+(:meth:`zerograsp_env.reachability.ReachabilityChecker.first_reachable`, with full line plans
+of the approach and the lift for every candidate tried).
 """
 
 from __future__ import annotations
@@ -22,11 +24,9 @@ import numpy as np
 import trimesh
 
 from zerograsp_env.grasp import Grasp
-from zerograsp_env.executor import GraspExecutor
-from zerograsp_env.ik import PandaIK
-
+from zerograsp_env.hand import MAX_OPENING_M, check_grasps
 from zerograsp_env.policies import PolicyOutput
-from zerograsp_env.hand import check_grasps
+from zerograsp_env.reachability import ReachabilityChecker
 
 __all__ = ["OracleConfig", "OraclePolicy"]
 
@@ -39,12 +39,15 @@ class OracleConfig:
         surface_samples: Surface points sampled per object for antipodal pairs.
         collision_points: Points sampled per object for the collision check.
         friction_coefficient: Antipodal test: both normals within atan(mu) of the closing line.
-        max_width_m: Widest object span accepted [m] (the hand opens to 0.08 m).
+        max_width_m: Widest object span accepted [m] (the hand opens to ``MAX_OPENING_M``).
         width_margin_m: Opening beyond the measured span for the collision check [m].
         approach_angles: Approach directions tried per antipodal pair.
         max_candidates: Best-scored candidates kept for the collision check.
         backoffs_m: TCP offsets back along the approach tried for every pair [m].
-        max_ik_checks: Candidates checked with IK (best first) before giving up.
+        max_ik_checks: Candidates checked with IK and full line plans (best first) before
+            giving up.
+        line_check_dt_s: Sample spacing of those line plans [s] (as for the other policies:
+            coarser than the executor's 2 ms step, much faster, rarely different).
     """
 
     surface_samples: int = 150
@@ -56,6 +59,7 @@ class OracleConfig:
     max_candidates: int = 400
     backoffs_m: tuple[float, ...] = (0.0, 0.006, 0.012)
     max_ik_checks: int = 15
+    line_check_dt_s: float = 0.01
 
 
 class OraclePolicy:
@@ -74,10 +78,11 @@ class OraclePolicy:
 
     def __init__(self, config: OracleConfig = OracleConfig(), seed: int = 0):
         self.config = config
-        self.planner = GraspExecutor(PandaIK())  # reachability exactly as the executor plans it
+        self._reach = ReachabilityChecker(line_check_dt_s=config.line_check_dt_s)
         self.reset(seed)
 
     def reset(self, seed: int | None = None) -> None:
+        """New episode: reseed the sampling (``seed`` None: 0)."""
         self._rng = np.random.default_rng(0 if seed is None else seed)
 
     def act(self, obs: dict, ground_truth: list) -> PolicyOutput:
@@ -111,17 +116,19 @@ class OraclePolicy:
         P, R, W, S = np.array(cand_pos), np.array(cand_rot), np.array(cand_w), np.array(cand_score)
         order = np.argsort(-S, kind="stable")[: cfg.max_candidates]
         P, R, W, S = P[order], R[order], W[order], S[order]
-        coll = check_grasps(P, R, np.minimum(W + cfg.width_margin_m, 0.08), scene_pts, min_points_between_fingers=1)
+        opening = np.minimum(W + cfg.width_margin_m, MAX_OPENING_M)
+        coll = check_grasps(P, R, opening, scene_pts, min_points_between_fingers=1)
         rejected = [(Grasp(P[i], R[i], float(W[i]), float(S[i])), "collision") for i in np.nonzero(coll.collides)[0][:30]]
         free = np.nonzero(~coll.collides & ~coll.empty)[0]
-        candidates = [Grasp(P[i], R[i], float(min(W[i] + cfg.width_margin_m, 0.08)), float(S[i])) for i in free]
-        q_seed = np.asarray(obs["robot_qpos"])[:7]
-        chosen = None
-        for g in candidates[: cfg.max_ik_checks]:
-            if self.planner.plan_approach(q_seed, g) is not None:
-                chosen = g
-                break
-            rejected.append((g, "ik_unreachable"))
+        candidates = [Grasp(P[i], R[i], float(opening[i]), float(S[i])) for i in free]
+        q_now = np.asarray(obs["robot_qpos"], dtype=float)[:7]
+        def twin_free(g: Grasp) -> bool:  # the hand is not symmetric under the finger swap
+            return not check_grasps(g.position_world_m[None], g.rotation_world[None], [g.width_m], scene_pts,
+                                    min_points_between_fingers=1).collides[0]
+
+        _, chosen, unreachable = self._reach.first_reachable(candidates, q_now, cfg.max_ik_checks, cfg.max_ik_checks,
+                                                             twin_free=twin_free)
+        rejected += [(g, "ik_unreachable") for g in unreachable]
         return PolicyOutput(chosen, candidates=candidates[:50], rejected=rejected, points_world_m=scene_pts)
 
     def _object_candidates(self, mesh: trimesh.Trimesh, com_world: np.ndarray):

@@ -1,8 +1,8 @@
 """Train the ZeroGrasp network on a generated dataset.
 
-Example::
+Example (``zerograsp-train``, or ``python -m policy.train``)::
 
-    python -m policy.train --data ~/.cache/zerograsp/datasets/zg --config zerograsp --out runs/train_zerograsp
+    zerograsp-train --data ~/.cache/zerograsp/datasets/zg --config zerograsp --out runs/train_zerograsp
 
 Checkpoints (a plain dict: model, optimizer, config, step, elapsed time, args) are written
 atomically to ``OUT/checkpoint.pt`` every ``--checkpoint-minutes`` and at the end; ``--resume``
@@ -16,17 +16,20 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import io
 import json
 import math
-import os
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
-__all__ = ["TrainConfig", "train", "validate", "main"]
+from zerograsp_env.cache import atomic_write_bytes
+from zerograsp_env.cli import add_config_arguments, command, config_from_args, config_parser
+from zerograsp_env.errors import ZeroGraspError
+
+__all__ = ["TrainCommand", "TrainConfig", "build_parser", "train", "validate", "main"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,9 +73,9 @@ def _lr_at(cfg: TrainConfig, step: int) -> float:
 
 
 def _save_atomic(obj, path: Path) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    atomic_write_bytes(path, buf.getvalue())
 
 
 def _usable(item: dict) -> bool:
@@ -157,8 +160,10 @@ def plot_curves(log_path: Path, out_png: Path) -> None:
     for ax in axes:
         ax.set_xlabel("step")
     fig.tight_layout()
-    fig.savefig(out_png, dpi=100)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
     plt.close(fig)
+    atomic_write_bytes(out_png, buf.getvalue())
 
 
 def train(data: str, config_name: str, out: str, cfg: TrainConfig, resume: bool = False, device: str | None = None,
@@ -169,7 +174,6 @@ def train(data: str, config_name: str, out: str, cfg: TrainConfig, resume: bool 
     from policy.data.dataset import GraspSceneDataset, collate_scenes
     from policy.model import ModelConfig, ZeroGraspNet, build_batch, get_config, zerograsp_loss
     from policy.weights import save_weights
-    from zerograsp_env.errors import ZeroGraspError
 
     out_dir = Path(out)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -267,36 +271,57 @@ def train(data: str, config_name: str, out: str, cfg: TrainConfig, resume: bool 
     return {"steps": step, "wall_time_s": round(elapsed, 1), "parameters": model.num_parameters(), **val}
 
 
+@dataclasses.dataclass(frozen=True)
+class TrainCommand:
+    """What ``zerograsp-train`` trains, where, and on what.
+
+    Attributes:
+        data: Dataset directory (required; zerograsp-generate --out), train and val splits.
+        config: Model preset.
+        out: Run directory (required): checkpoint, log, curves, weights.
+        resume: Continue from OUT/checkpoint.pt (the model preset stored there is used).
+        device: Torch device, cpu or cuda (default: cuda if available).
+        threads: Torch CPU threads (default: torch's choice).
+        quiet: No progress bar.
+    """
+
+    data: str | None = None
+    config: str = "zerograsp"
+    out: str | None = None
+    resume: bool = False
+    device: str | None = None
+    threads: int | None = None
+    quiet: bool = False
+
+    def __post_init__(self) -> None:
+        if not self.data or not self.out:
+            raise ZeroGraspError("--data DIR and --out DIR are required")
+        if self.threads is not None and self.threads < 1:
+            raise ZeroGraspError(f"--threads must be >= 1, got {self.threads}")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m policy.train", description=__doc__.split("\n")[0])
-    p.add_argument("--data", required=True, help="dataset directory (policy.data.generate --out)")
-    p.add_argument("--config", default="zerograsp", help="model preset (zerograsp, octree-unet, tiny)")
-    p.add_argument("--out", required=True, help="run directory (checkpoint, log, curves, weights)")
-    p.add_argument("--resume", action="store_true")
-    p.add_argument("--device", default=None, help="cpu / cuda (default: cuda if available)")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
-    p.add_argument("--quiet", action="store_true")
-    for f in dataclasses.fields(TrainConfig):
-        p.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=f.default)
+    """The ``zerograsp-train`` parser: :class:`TrainCommand` and every :class:`TrainConfig` field."""
+    from policy.model import config_names
+
+    p = config_parser(TrainCommand, prog="zerograsp-train", description=__doc__.split("\n")[0],
+                      choices={"config": config_names()})
+    add_config_arguments(p, TrainConfig)
     return p
 
 
+@command
 def main(argv: list[str] | None = None) -> int:
-    import zerograsp_env  # noqa: F401  (pinocchio before coacd)
-    from zerograsp_env.errors import ZeroGraspError
-
+    """``zerograsp-train --data DIR --out RUN [--config zerograsp] [--steps N] [--resume]``."""
     args = build_parser().parse_args(argv)
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    cfg = TrainConfig(**{f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig)})
-    try:
-        res = train(args.data, args.config, args.out, cfg, args.resume, args.device, not args.quiet)
-    except ZeroGraspError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    run = config_from_args(TrainCommand, args)
+    cfg = config_from_args(TrainConfig, args)
+    if run.threads:
+        torch.set_num_threads(run.threads)
+    res = train(run.data, run.config, run.out, cfg, run.resume, run.device, not run.quiet)
     print(json.dumps(res, indent=2))
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(main())

@@ -14,31 +14,32 @@ from pathlib import Path
 
 import torch
 from safetensors import SafetensorError
-from safetensors.torch import load_file, safe_open, save_file
+from safetensors.torch import load_file, safe_open
+from safetensors.torch import save as safetensors_bytes
 
+from zerograsp_env.cache import atomic_write_bytes
+from zerograsp_env.cli import command, config_from_args, config_parser
 from zerograsp_env.errors import ZeroGraspError
 
 from .model import ModelConfig, ZeroGraspNet
 
-__all__ = ["DEFAULT_WEIGHTS", "export_checkpoint", "load_model", "load_weights", "save_weights"]
+__all__ = ["DEFAULT_WEIGHTS", "ExportConfig", "build_parser", "export_checkpoint", "load_model", "load_weights",
+           "main", "save_weights"]
 
 #: The weights the policy loads by default.
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "zerograsp.safetensors"
 
 
 def save_weights(model: ZeroGraspNet, path: str | Path, provenance: dict | None = None) -> Path:
-    """Write ``model``'s tensors and config to ``path`` (parent folders created)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    """Write ``model``'s tensors and config to ``path`` atomically (parent folders created)."""
     tensors = {k: v.detach().to("cpu").contiguous() for k, v in model.state_dict().items()}
     meta = {"config": json.dumps(dataclasses.asdict(model.config)), "provenance": json.dumps(provenance or {})}
-    save_file(tensors, str(path), metadata=meta)
-    return path
+    return atomic_write_bytes(path, safetensors_bytes(tensors, metadata=meta))
 
 
 def _read(path: Path) -> tuple[dict[str, torch.Tensor], dict]:
     if not path.is_file():
-        raise ZeroGraspError(f"weights file {str(path)!r} does not exist; train with `python -m policy.train` first")
+        raise ZeroGraspError(f"weights file {str(path)!r} does not exist; train with `zerograsp-train` first")
     try:
         with safe_open(str(path), framework="pt") as f:
             meta = f.metadata() or {}
@@ -109,20 +110,33 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
     })
 
 
-def main(argv: list[str] | None = None) -> int:
-    """``python -m policy.weights --checkpoint RUN/checkpoint.pt --out FILE.safetensors``."""
-    import argparse
-    import sys
+@dataclasses.dataclass(frozen=True)
+class ExportConfig:
+    """Export the weights of a training checkpoint to safetensors.
 
-    p = argparse.ArgumentParser(prog="python -m policy.weights", description="Export a training checkpoint to safetensors.")
-    p.add_argument("--checkpoint", required=True)
-    p.add_argument("--out", required=True)
-    args = p.parse_args(argv)
-    try:
-        path = export_checkpoint(args.checkpoint, args.out)
-    except ZeroGraspError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    Attributes:
+        checkpoint: Training checkpoint (required): RUN/checkpoint.pt of zerograsp-train.
+        out: Weights file to write (required), e.g. policy/weights/zerograsp.safetensors.
+    """
+
+    checkpoint: str | None = None
+    out: str | None = None
+
+    def __post_init__(self) -> None:
+        if not self.checkpoint or not self.out:
+            raise ZeroGraspError("--checkpoint FILE and --out FILE are required")
+
+
+def build_parser():
+    """The ``zerograsp-export-weights`` parser: every :class:`ExportConfig` field."""
+    return config_parser(ExportConfig, prog="zerograsp-export-weights")
+
+
+@command
+def main(argv: list[str] | None = None) -> int:
+    """``zerograsp-export-weights --checkpoint RUN/checkpoint.pt --out FILE.safetensors``."""
+    cfg = config_from_args(ExportConfig, build_parser().parse_args(argv))
+    path = export_checkpoint(cfg.checkpoint, cfg.out)
     print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
     return 0
 

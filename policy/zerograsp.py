@@ -15,17 +15,22 @@ in; ranked grasps and per-object reconstructions out; nothing else is read):
    force-closure quality from the reconstructed normals, which multiplies the score (below
    ``refinement.min_quality``: rejected) (:mod:`policy.contact_refinement`; all off in
    ``zerograsp-no-refine``);
-5. **collision detection** of the Panda hand's boxes (:mod:`policy.gripper_collision`)
+5. **collision detection** of the Panda hand's boxes (:mod:`zerograsp_env.hand`)
    against the reconstruction of every object plus every ``observed_stride``-th observed
    point, and the table plane; fewer than 10 points between the fingers = empty
    (``collision="depth"``: observed points only, as GSNet; ``"none"``: no check);
 6. **shape samples** (beyond the paper): each surviving grasp is checked again against every
    sampled shape; ``score *= 1 - w + w * stability`` with stability the fraction of samples in
    which it stays collision-free and non-empty;
-7. **re-planning** (beyond the paper): grasps near an earlier attempt of this episode are
-   penalised, so a failed grasp is not simply repeated from the new observation;
+7. **re-planning** (beyond the paper): grasps repeating an earlier attempt of this episode
+   are penalised (:class:`policy.memory.RepeatMemory`), so a failed grasp is not simply
+   repeated from the new observation;
 8. **grasp-NMS** (3 cm, 30 deg, per object), then in :meth:`ZeroGraspPolicy.act` the best
-   grasp that IK and the executor's line plans can reach (:mod:`policy.reachability`).
+   grasp that IK and the executor's line plans can reach
+   (:meth:`zerograsp_env.reachability.ReachabilityChecker.first_reachable`).
+
+This module holds the pipeline and the policy; its parameters are
+:class:`policy.zerograsp_config.ZeroGraspConfig` (re-exported here).
 
 Registered names: ``zerograsp``, ``zerograsp-depth-masks``, ``zerograsp-no-refine``,
 ``zerograsp-no-collision``, ``zerograsp-depth-collision`` and ``octree-unet`` (the octree U-Net
@@ -37,105 +42,31 @@ from __future__ import annotations
 import dataclasses
 import time
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from zerograsp_env.camera import depth_to_points_camera
+from zerograsp_env.camera import depth_to_points_world, transform_points
 from zerograsp_env.errors import ZeroGraspError
 from zerograsp_env.executor import ExecutionConfig
 from zerograsp_env.grasp import Grasp
-
+from zerograsp_env.hand import MAX_OPENING_M, deepest_free_backoff
 from zerograsp_env.policies import PolicyOutput, fallback_grasp
-from .contact_refinement import ContactRefinementConfig, refine_grasps
-from .grasp_decoding import GraspCandidates, decode_grasps
-from .grasp_nms import grasp_nms, rotation_angle_rad
-from zerograsp_env.hand import deepest_free_backoff
-from .observation import scene_from_arrays
 from zerograsp_env.reachability import ReachabilityChecker
+
+from .contact_refinement import refine_grasps
+from .grasp_decoding import GraspCandidates, decode_grasps
+from .grasp_nms import grasp_nms
+from .memory import RepeatMemory
+from .observation import scene_from_arrays
+from .perception import voxel_downsample
+from .zerograsp_config import COLLISION_MODES, MASK_SOURCES, ZeroGraspConfig
 
 __all__ = ["COLLISION_MODES", "MASK_SOURCES", "ZeroGraspConfig", "ZeroGraspPolicy", "ZeroGraspPrediction"]
 
-MASK_SOURCES = ("sim", "depth")
-COLLISION_MODES = ("reconstruction", "depth", "none")
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
-
-
-@dataclass(frozen=True)
-class ZeroGraspConfig:
-    """Parameters of :class:`ZeroGraspPolicy` (lengths [m], angles [deg]).
-
-    Attributes:
-        weights: Weights file (default ``policy/weights/zerograsp.safetensors``).
-        masks: ``"sim"`` (masks given with the observation) or ``"depth"`` (own segmentation).
-        refine: Contact-based refinement of width and depth.
-        collision: ``"reconstruction"`` (+ subsampled observed points), ``"depth"`` (observed
-            points only) or ``"none"``.
-        num_shape_samples: Extra CVAE shape samples for the stability score (0: off; ignored
-            by networks without a CVAE, and unless ``collision="reconstruction"``).
-        stability_weight: ``w`` of the stability factor.
-        max_points_per_object: Observed points per object fed to the network (subsampled).
-        min_object_pixels: Smaller masks are ignored.
-        grasps_per_object: Decoded surface points per object, best score first.
-        extra_approaches_deg: Extra approaches per decoded point (see
-            :func:`policy.grasp_decoding.decode_grasps`).
-        min_score: Decoded grasps scoring below this are dropped.
-        observed_stride: Every n-th observed point joins the reconstruction as obstacle.
-        collision_backoffs_m: TCP offsets back along the approach tried, in order, for a
-            colliding grasp; the first collision-free one with the object still between the
-            pads is kept (table dips, palm on a tall neighbour) [m].
-        backoff_penalty_per_m: Score factor ``1 - penalty * backoff`` (deeper is better).
-        depth_voxel_m: Voxel size of the observed obstacle cloud with ``collision="depth"``.
-        max_points_in_collision: Obstacle points tolerated inside the hand boxes.
-        min_points_between_fingers: Fewer points between the fingers = empty grasp.
-        table_height_m: Height of the table plane in the world frame (calibration).
-        nms_translation_m, nms_rotation_deg: Grasp-NMS radii.
-        max_ranked: Grasps kept after NMS.
-        max_ik_checks: Ranked grasps tried with IK in :meth:`ZeroGraspPolicy.act`.
-        max_line_checks: Of those, this many get full line plans (the rest spot checks).
-        repeat_distance_m, repeat_angle_deg, repeat_penalty: A grasp within both radii of an
-            earlier attempt of the episode has its score multiplied by the penalty.
-        threads: torch CPU threads (None: torch's default).
-        refinement: Gaps and limits of the contact refinement.
-    """
-
-    weights: str | None = None
-    masks: str = "sim"
-    refine: bool = True
-    collision: str = "reconstruction"
-    num_shape_samples: int = 2
-    stability_weight: float = 0.5
-    max_points_per_object: int = 2048
-    min_object_pixels: int = 50
-    grasps_per_object: int = 48
-    extra_approaches_deg: tuple[float, ...] = (0.0, 35.0, -35.0)
-    min_score: float = 0.0
-    observed_stride: int = 5
-    collision_backoffs_m: tuple[float, ...] = (0.0, 0.005, 0.01)
-    backoff_penalty_per_m: float = 20.0
-    depth_voxel_m: float = 0.004
-    max_points_in_collision: int = 2
-    min_points_between_fingers: int = 10
-    table_height_m: float = 0.0
-    nms_translation_m: float = 0.03
-    nms_rotation_deg: float = 30.0
-    max_ranked: int = 60
-    max_ik_checks: int = 30
-    max_line_checks: int = 6
-    repeat_distance_m: float = 0.02
-    repeat_angle_deg: float = 30.0
-    repeat_penalty: float = 0.3
-    threads: int | None = None
-    refinement: ContactRefinementConfig = field(default_factory=ContactRefinementConfig)
-
-    def __post_init__(self) -> None:
-        if self.masks not in MASK_SOURCES:
-            raise ZeroGraspError(f"masks must be one of {list(MASK_SOURCES)}, found {self.masks!r}")
-        if self.collision not in COLLISION_MODES:
-            raise ZeroGraspError(f"collision must be one of {list(COLLISION_MODES)}, found {self.collision!r}")
-        if self.num_shape_samples < 0:
-            raise ZeroGraspError(f"num_shape_samples must be >= 0, found {self.num_shape_samples}")
 
 
 @dataclass
@@ -154,6 +85,8 @@ class ZeroGraspPrediction:
         rejected: ``[(grasp, reason), ...]``: empty, too_wide, collision, unstable.
         timings: Seconds per stage.
         counts: Grasps per stage.
+        twin_free: Collision test of a grasp's finger-swapped twin against the same obstacles
+            (the hand model is not symmetric under the swap); None without a collision check.
     """
 
     grasp_rows: np.ndarray
@@ -166,18 +99,7 @@ class ZeroGraspPrediction:
     rejected: list[tuple[Grasp, str]] = field(default_factory=list)
     timings: dict = field(default_factory=dict)
     counts: dict = field(default_factory=dict)
-
-
-def _to_world(points_cam: np.ndarray, T: np.ndarray) -> np.ndarray:
-    return np.asarray(points_cam, dtype=float) @ T[:3, :3].T + T[:3, 3]
-
-
-def _voxel_down(points: np.ndarray, voxel: float) -> np.ndarray:
-    if len(points) == 0:
-        return points
-    keys = np.floor(points / voxel).astype(np.int64)
-    _, first = np.unique(keys, axis=0, return_index=True)
-    return points[np.sort(first)]
+    twin_free: Callable[[Grasp], bool] | None = None
 
 
 class ZeroGraspPolicy:
@@ -207,6 +129,7 @@ class ZeroGraspPolicy:
         self.model.eval()
         self._exec = ExecutionConfig()
         self._reach = ReachabilityChecker(self._exec)
+        self._memory = RepeatMemory(config.repeat)
         self._seed = int(seed)
         self.reset(seed)
 
@@ -214,7 +137,7 @@ class ZeroGraspPolicy:
         """New episode: forget earlier attempts; reseed if ``seed`` is given."""
         if seed is not None:
             self._seed = int(seed)
-        self._attempts: list[tuple[np.ndarray, np.ndarray]] = []  # (TCP position, rotation)
+        self._memory.reset()
 
     # ---------------------------------------------------------------- masks / input
     def _masks(self, rgb, depth, K, cam_to_world, masks) -> np.ndarray:
@@ -293,9 +216,9 @@ class ZeroGraspPolicy:
         for o, p in zip(scene["objects"], preds):
             recons.append({
                 "label": int(o["label"]),
-                "points_world_m": _to_world(p["points_m"], T),
+                "points_world_m": transform_points(p["points_m"], T),
                 "normals_world": np.asarray(p["normals"], dtype=float) @ T[:3, :3].T,
-                "observed_world_m": _to_world(o["partial_points"], T),
+                "observed_world_m": transform_points(o["partial_points"], T),
             })
 
         # ---- decode
@@ -323,26 +246,34 @@ class ZeroGraspPolicy:
             for reason in ("empty", "too_wide", "not_antipodal"):
                 reject(ref.reason == reason, reason)
             cand = cand.subset(ref.valid)
-        cand.widths_m = np.minimum(cand.widths_m, 0.08)
+        cand.widths_m = np.minimum(cand.widths_m, MAX_OPENING_M)
         refined_out = cand.subset(np.argsort(-cand.scores)[:50]).grasps()
         timings["refine_s"] = time.perf_counter() - t2
 
         # ---- collision
         t3 = time.perf_counter()
-        observed = _to_world(depth_to_points_camera(depth, K), T)  # row-major order of depth > 0
+        observed = depth_to_points_world(depth, K, T)  # row-major order of depth > 0
         obj_or_high = (seg[depth > 0] > 0) | (observed[:, 2] > cfg.table_height_m + 0.01)
         observed = observed[obj_or_high]
 
-        def check(c: GraspCandidates, shapes: list[np.ndarray], backoffs_m=(0.0,)):
+        def check_arrays(positions_m, rotations, widths_m, shapes: list[np.ndarray], backoffs_m=(0.0,)):
             """Hand boxes (opened by the executor's margin) against ``shapes`` + observed points."""
             if cfg.collision == "depth":
-                obstacles = _voxel_down(observed, cfg.depth_voxel_m)
+                obstacles, _ = voxel_downsample(observed, cfg.depth_voxel_m)
             else:
                 obstacles = np.concatenate([*shapes, observed[:: cfg.observed_stride]])
             return deepest_free_backoff(
-                c.positions_m, c.rotations, np.minimum(c.widths_m + self._exec.open_margin_m, 0.08), obstacles,
+                positions_m, rotations, np.minimum(widths_m + self._exec.open_margin_m, MAX_OPENING_M), obstacles,
                 backoffs_m, table_height_m=cfg.table_height_m, max_points_in_collision=cfg.max_points_in_collision,
                 min_points_between_fingers=cfg.min_points_between_fingers)
+
+        def check(c: GraspCandidates, shapes: list[np.ndarray], backoffs_m=(0.0,)):
+            return check_arrays(c.positions_m, c.rotations, c.widths_m, shapes, backoffs_m)
+
+        def twin_free(g: Grasp) -> bool:
+            res = check_arrays(g.position_world_m[None], g.rotation_world[None], np.array([g.width_m]),
+                               [r["points_world_m"] for r in recons])
+            return not res.collides[0]
 
         if cfg.collision != "none" and len(cand):
             # Deepest collision-free TCP per candidate: back off along the approach until the
@@ -363,7 +294,7 @@ class ZeroGraspPolicy:
             cand = cand.subset(order)
             ok = np.zeros(len(cand))
             for s in samples:
-                res = check(cand, [_to_world(p["points_m"], T) for p in s])
+                res = check(cand, [transform_points(p["points_m"], T) for p in s])
                 ok += res.free
             stability = ok / len(samples)
             cand.scores = cand.scores * (1.0 - cfg.stability_weight + cfg.stability_weight * stability)
@@ -371,12 +302,9 @@ class ZeroGraspPolicy:
         timings["samples_check_s"] = time.perf_counter() - t4
 
         # ---- re-planning memory, NMS
-        if self._attempts and len(cand):
-            for pos, R in self._attempts:
-                near = (np.linalg.norm(cand.positions_m - pos, axis=1) < cfg.repeat_distance_m) & (
-                    rotation_angle_rad(cand.rotations, np.broadcast_to(R, cand.rotations.shape)) < np.radians(cfg.repeat_angle_deg))
-                cand.scores = np.where(near, cand.scores * cfg.repeat_penalty, cand.scores)
-                counts["repeats_penalised"] = counts.get("repeats_penalised", 0) + int(near.sum())
+        if len(self._memory) and len(cand):
+            cand.scores, repeats = self._memory.penalise(cand.scores, cand.positions_m, cand.rotations)
+            counts["repeats_penalised"] = int(repeats.sum())
         keep = grasp_nms(cand.positions_m, cand.rotations, cand.scores, cand.object_index,
                          cfg.nms_translation_m, cfg.nms_rotation_deg, max_keep=cfg.max_ranked)
         cand = cand.subset(keep)
@@ -385,7 +313,7 @@ class ZeroGraspPolicy:
         return ZeroGraspPrediction(
             grasp_rows=cand.graspnet_rows(labels), grasps=cand.grasps(), labels=labels[cand.object_index],
             reconstructions=recons, masks=seg, decoded=decoded_out, refined=refined_out, rejected=rejected,
-            timings=timings, counts=counts,
+            timings=timings, counts=counts, twin_free=None if cfg.collision == "none" else twin_free,
         )
 
     def _predict_obs(self, obs: dict) -> ZeroGraspPrediction:
@@ -411,22 +339,15 @@ class ZeroGraspPolicy:
         qpos = np.asarray(obs["robot_qpos"], dtype=float).reshape(-1)
         if len(qpos) < 7:
             raise ValueError(f"robot_qpos: expected shape (9,), found {qpos.shape}")
-        chosen, chosen_label, n_full, unreachable = None, None, 0, []
-        for g, lab in list(zip(pred.grasps, pred.labels))[: cfg.max_ik_checks]:
-            full = n_full < cfg.max_line_checks
-            n_full += full
-            ok = self._reach.reachable(g, qpos[:7], full)
-            if ok is None:
-                unreachable.append(g)
-                continue
-            chosen, chosen_label = ok, int(lab)
-            break
+        index, chosen, unreachable = self._reach.first_reachable(
+            pred.grasps, qpos[:7], cfg.max_ik_checks, cfg.max_line_checks, twin_free=pred.twin_free)
+        chosen_label = None if index is None else int(pred.labels[index])
         pred.timings["ik_s"] = time.perf_counter() - t0
         fallback = chosen is None
         if fallback:
-            chosen = fallback_grasp({**obs, "segmentation": pred.masks})
+            chosen = fallback_grasp(obs, pred.masks)
         if chosen is not None:
-            self._attempts.append((chosen.position_world_m.copy(), chosen.rotation_world.copy()))
+            self._memory.remember(chosen)
         pred.counts["ik_unreachable"] = len(unreachable)
         pred.timings["total_s"] = pred.timings.get("total_s", 0.0) + pred.timings["ik_s"]
         rejected = pred.rejected + [(g, "ik_unreachable") for g in unreachable[:20]]
@@ -438,7 +359,7 @@ class ZeroGraspPolicy:
             points_world_m=obstacles,
             debug={
                 "timings": pred.timings, "counts": pred.counts, "target_label": chosen_label,
-                "fallback": fallback, "attempts_remembered": len(self._attempts) - 1,
+                "fallback": fallback, "attempts_remembered": len(self._memory) - (chosen is not None),
             },
             masks=pred.masks,
             reconstructions=pred.reconstructions,

@@ -59,6 +59,12 @@ TINY_DATA = _tiny_data_config()
 
 
 @pytest.fixture(scope="session")
+def tiny_data_config():
+    """The :class:`~policy.data.generate.GenerateConfig` of :func:`tiny_dataset`."""
+    return TINY_DATA
+
+
+@pytest.fixture(scope="session")
 def tiny_dataset(tmp_path_factory):
     """A generated dataset on tiny settings: 4 train scenes (2 shards), 2 val scenes."""
     from policy.data.generate import generate
@@ -67,3 +73,23 @@ def tiny_dataset(tmp_path_factory):
     stats = generate(root, 4, "train", TINY_DATA, workers=1, backend="local", progress=False)
     generate(root, 2, "val", TINY_DATA, workers=1, backend="local", progress=False)
     return root, stats
+
+
+def _sample_box_surface(lo, hi, n=6000, seed=0):
+    """(n, 3) points uniformly on the surface of the axis-aligned box [lo, hi] [m]."""
+    rng = np.random.default_rng(seed)
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    size = hi - lo
+    areas = np.array([size[1] * size[2], size[0] * size[2], size[0] * size[1]])
+    face = rng.choice(3, n, p=areas / areas.sum())
+    pts = lo + rng.uniform(size=(n, 3)) * size
+    side = rng.integers(0, 2, n)
+    pts[np.arange(n), face] = np.where(side == 1, hi[face], lo[face])
+    return pts
+
+
+@pytest.fixture(scope="session")
+def sample_box_surface():
+    """``sample(lo, hi, n=6000, seed=0)``: (n, 3) points uniformly on the surface of the
+    axis-aligned box [lo, hi] [m] (contact refinement and the ZeroGrasp stub network)."""
+    return _sample_box_surface

@@ -8,9 +8,11 @@ from zerograsp_env.camera import (
     DepthNoiseConfig,
     apply_depth_noise,
     depth_to_points_camera,
+    depth_to_points_organised,
     depth_to_points_world,
     intrinsics_matrix,
     project_points,
+    transform_points,
 )
 
 
@@ -58,6 +60,53 @@ def test_unprojection_inverts_projection():
     np.testing.assert_allclose(z, 0.7)
     with pytest.raises(ValueError, match="mask"):
         depth_to_points_camera(depth, K, mask=np.ones((2, 2), bool))
+
+
+def _pose(rng):
+    """A random rigid (4, 4) transform."""
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    T = np.eye(4)
+    T[:3, :3] = q * np.sign(np.linalg.det(q))
+    T[:3, 3] = rng.normal(size=3)
+    return T
+
+
+def test_the_one_unprojection_matches_a_per_pixel_reference():
+    """Every form (organised camera / world, masked camera / world) against a per-pixel loop."""
+    rng = np.random.default_rng(0)
+    K = np.array([[55.0, 0.0, 20.3], [0.0, 57.0, 13.9], [0.0, 0.0, 1.0]])  # fx != fy, off-centre
+    depth = rng.uniform(0.3, 1.2, (30, 40)).astype(np.float32)
+    depth[rng.random(depth.shape) < 0.2] = 0.0
+    mask = rng.random(depth.shape) < 0.6
+    T = _pose(rng)
+    ref_cam = np.zeros((30, 40, 3))
+    for v in range(30):
+        for u in range(40):
+            z = float(depth[v, u])
+            ref_cam[v, u] = [(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z]
+    ref_world = ref_cam @ T[:3, :3].T + T[:3, 3]
+    np.testing.assert_allclose(depth_to_points_organised(depth, K), ref_cam, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(depth_to_points_organised(depth, K, T), ref_world, rtol=0, atol=1e-12)
+    keep = (depth > 0) & mask  # row-major order, as np.nonzero
+    np.testing.assert_allclose(depth_to_points_camera(depth, K, mask), ref_cam[keep], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(depth_to_points_world(depth, K, T, mask), ref_world[keep], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(depth_to_points_camera(depth, K), ref_cam[depth > 0], rtol=0, atol=1e-12)
+    # projecting the points back gives their pixels and depths
+    uv, z = project_points(ref_world, K, T)
+    v, u = np.mgrid[0:30, 0:40]
+    ok = depth > 0
+    np.testing.assert_allclose(uv[ok], np.stack([u[ok], v[ok]], axis=-1), atol=1e-9)
+    np.testing.assert_allclose(z[ok], depth[ok], atol=1e-9)
+
+
+def test_transform_points_keeps_the_leading_shape():
+    rng = np.random.default_rng(1)
+    T = _pose(rng)
+    pts = rng.normal(size=(4, 5, 3))
+    out = transform_points(pts, T)
+    assert out.shape == (4, 5, 3) and out.flags["C_CONTIGUOUS"]
+    np.testing.assert_allclose(out, pts @ T[:3, :3].T + T[:3, 3], atol=1e-12)
+    assert transform_points(np.zeros((0, 3)), T).shape == (0, 3)
 
 
 def test_depth_noise_grows_with_distance_and_drops_edges():

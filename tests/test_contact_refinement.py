@@ -1,23 +1,12 @@
-"""Contact refinement on an analytic case: a box between the fingers."""
+"""Contact refinement on an analytic case: a box between the fingers (``sample_box_surface``:
+tests/conftest.py)."""
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
 from policy.contact_refinement import ContactRefinementConfig, refine_grasps
-
-
-def box_surface(lo, hi, n=6000, seed=0):
-    """(n, 3) points uniformly on the surface of the axis-aligned box [lo, hi]."""
-    rng = np.random.default_rng(seed)
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    size = hi - lo
-    areas = np.array([size[1] * size[2], size[0] * size[2], size[0] * size[1]])
-    face = rng.choice(3, n, p=areas / areas.sum())
-    pts = lo + rng.uniform(size=(n, 3)) * size
-    side = rng.integers(0, 2, n)
-    pts[np.arange(n), face] = np.where(side == 1, hi[face], lo[face])
-    return pts
+from zerograsp_env.hand import MAX_OPENING_M
 
 
 # gripper frame: a rotated, translated frame, to check the frame handling too
@@ -30,9 +19,9 @@ def _in_world(pts_gripper):
 
 
 @pytest.mark.parametrize("predicted_width, expected_width", [(0.06, 0.06), (0.045, 0.045), (0.10, 0.06), (0.041, 0.045)])
-def test_box_between_the_fingers(predicted_width, expected_width):
+def test_box_between_the_fingers(predicted_width, expected_width, sample_box_surface):
     # 4 cm along the closing axis, off-centre by +5 mm; 1 cm along the approach, from 0 to +1 cm
-    box = _in_world(box_surface([0.0, -0.015, -0.03], [0.01, 0.025, 0.03]))
+    box = _in_world(sample_box_surface([0.0, -0.015, -0.03], [0.01, 0.025, 0.03]))
     out = refine_grasps(P[None], R[None], [predicted_width], box)
     assert out.valid[0], out.reason
     # span 4 cm; gap (w - span) / 2 clamped to [2.5, 10] mm on each side
@@ -44,22 +33,22 @@ def test_box_between_the_fingers(predicted_width, expected_width):
     np.testing.assert_allclose(out.positions_m[0], expected_tcp, atol=1.5e-3)
 
 
-def test_depth_shift_is_capped():
-    box = _in_world(box_surface([0.015, -0.02, -0.03], [0.035, 0.02, 0.03]))  # contacts beyond the cap
+def test_depth_shift_is_capped(sample_box_surface):
+    box = _in_world(sample_box_surface([0.015, -0.02, -0.03], [0.035, 0.02, 0.03]))  # contacts beyond the cap
     cfg = ContactRefinementConfig(max_depth_shift_m=0.01)
     out = refine_grasps(P[None], R[None], [0.05], box, config=cfg)
     assert out.valid[0]
     assert out.depth_shift_m[0] == pytest.approx(0.01)
 
 
-def test_empty_and_too_wide():
-    far = _in_world(box_surface([0.2, -0.02, -0.02], [0.24, 0.02, 0.02]))  # nowhere near the fingers
-    wide = _in_world(box_surface([0.0, -0.039, -0.03], [0.01, 0.039, 0.03]))  # 7.8 cm > 7.4 cm span
-    fits = _in_world(box_surface([0.0, -0.036, -0.03], [0.01, 0.036, 0.03]))  # 7.2 cm: 4 mm a side
-    out = refine_grasps(np.stack([P, P, P]), np.stack([R, R, R]), [0.05, 0.08, 0.08], [far, wide, fits], np.array([0, 1, 2]))
+def test_empty_and_too_wide(sample_box_surface):
+    far = _in_world(sample_box_surface([0.2, -0.02, -0.02], [0.24, 0.02, 0.02]))  # nowhere near the fingers
+    wide = _in_world(sample_box_surface([0.0, -0.039, -0.03], [0.01, 0.039, 0.03]))  # 7.8 cm > 7.4 cm span
+    fits = _in_world(sample_box_surface([0.0, -0.036, -0.03], [0.01, 0.036, 0.03]))  # 7.2 cm: 4 mm a side
+    out = refine_grasps(np.stack([P, P, P]), np.stack([R, R, R]), [0.05, MAX_OPENING_M, MAX_OPENING_M], [far, wide, fits], np.array([0, 1, 2]))
     assert out.reason.tolist() == ["empty", "too_wide", ""]
     assert out.valid.tolist() == [False, False, True]
-    assert out.widths_m[2] == pytest.approx(0.08, abs=1e-3)  # span + 2 x 4 mm
+    assert out.widths_m[2] == pytest.approx(0.072 + 2 * 0.004, abs=1e-3)  # span + 2 x 4 mm
     np.testing.assert_allclose(out.positions_m[0], P)  # empty grasps are left as they were
 
 
@@ -78,15 +67,15 @@ def _box_normals(pts, lo, hi):
     return n / np.linalg.norm(n, axis=1, keepdims=True)
 
 
-def test_contact_quality_from_normals():
+def test_contact_quality_from_normals(sample_box_surface):
     lo, hi = np.array([0.0, -0.02, -0.03]), np.array([0.01, 0.02, 0.03])
-    local = box_surface(lo, hi)
+    local = sample_box_surface(lo, hi)
     pts, nrm = _in_world(local), _box_normals(local, lo, hi) @ R.T
     out = refine_grasps(P[None], R[None], [0.05], pts, object_normals=nrm)
     assert out.valid[0] and out.quality[0] == pytest.approx(1.0, abs=1e-6)  # facing parallel faces
     # a smaller box turned 50 deg about the approach: its faces meet the fingers at 50 / 40 deg
     lo, hi = np.array([0.0, -0.01, -0.015]), np.array([0.01, 0.01, 0.015])
-    local = box_surface(lo, hi)
+    local = sample_box_surface(lo, hi)
     Rz = Rotation.from_euler("x", 50, degrees=True).as_matrix()
     turned = _in_world(local @ Rz.T)
     turned_normals = (_box_normals(local, lo, hi) @ Rz.T) @ R.T

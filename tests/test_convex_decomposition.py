@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +12,7 @@ import trimesh
 
 from zerograsp_env import objects
 from zerograsp_env.builtin_objects import builtin_object_asset
+from zerograsp_env.cache import atomic_write_bytes
 from zerograsp_env.convex_decomposition import MAX_HULL_VERTICES, convex_decomposition
 from zerograsp_env.objects import ObjectAsset, load_object_asset
 
@@ -31,9 +31,24 @@ def fresh_cache(tmp_path, monkeypatch) -> Path:
     return root
 
 
-def test_objects_module_re_exports_the_decomposition():
-    assert objects.convex_decomposition is convex_decomposition
-    assert objects.MAX_HULL_VERTICES == MAX_HULL_VERTICES
+def test_object_assets_take_their_hulls_from_the_decomposition_cache(fresh_cache, builtins, monkeypatch):
+    """An asset's collision hulls are the content-hash cache entry of its mesh: loading the same
+    mesh from a file reuses it (CoACD does not run again) and gives the same hulls."""
+    from zerograsp_env import convex_decomposition as cd
+
+    mesh = builtins["u_block"].trimesh()
+    first = objects.make_object_asset(mesh, name="u", source="test")
+    assert len(list((fresh_cache / "coacd").glob("*.npz"))) == 1 and len(first.hulls_m) >= 2
+    assert all(len(h) <= MAX_HULL_VERTICES for h in first.hulls_m)
+
+    def no_coacd(*args, **kwargs):
+        raise AssertionError("CoACD ran although the decomposition is cached")
+
+    monkeypatch.setattr(cd, "_run_coacd", no_coacd)
+    second = objects.make_object_asset(mesh.copy(), name="u again", source="test")
+    assert len(second.hulls_m) == len(first.hulls_m)
+    for a, b in zip(first.hulls_m, second.hulls_m):
+        np.testing.assert_allclose(a, b, atol=1e-9)
 
 
 def test_coacd_is_imported_only_when_it_runs():
@@ -47,21 +62,24 @@ def test_coacd_is_imported_only_when_it_runs():
 
 
 
-def test_convex_decomposition_is_cached_by_content(fresh_cache, builtins):
+def test_convex_decomposition_is_cached_by_content(fresh_cache, builtins, monkeypatch):
+    from zerograsp_env import convex_decomposition as cd
+
     mesh = builtins["u_block"].trimesh()
-    t0 = time.perf_counter()
     first = convex_decomposition(mesh)
-    t_first = time.perf_counter() - t0
     files = list((fresh_cache / "coacd").glob("*.npz"))
     assert len(files) == 1 and len(files[0].stem) == 24
+    assert not list((fresh_cache / "coacd").glob("*.tmp"))  # written atomically
 
-    t0 = time.perf_counter()
-    second = convex_decomposition(mesh)
-    t_second = time.perf_counter() - t0
+    # The second call is a cache hit: it reads the entry and never runs CoACD.
+    runs = []
+    with monkeypatch.context() as m:
+        m.setattr(cd, "_run_coacd", lambda *a, **k: runs.append(a) or [])
+        second = convex_decomposition(mesh)
+    assert runs == []
     assert len(second) == len(first) >= 2
     for a, b in zip(first, second):
         np.testing.assert_array_equal(a, b)
-    assert t_second < 0.5 * t_first
 
     # Scale and position do not change the cache key: same entry, hulls scaled back.
     moved = mesh.copy()
@@ -135,3 +153,21 @@ def test_max_concavity_bounds_the_phantom_wall_of_a_large_bowl(fresh_cache):
     coarse_depth, fine_depth = _phantom_depth_m(bowl, coarse), _phantom_depth_m(bowl, fine)
     assert coarse_depth > 0.006, coarse_depth
     assert fine_depth < 0.5 * coarse_depth and fine_depth < 0.0055, (coarse_depth, fine_depth)
+
+
+def test_atomic_write_keeps_the_old_file_on_failure_and_uses_unique_temp_names(tmp_path, monkeypatch):
+    path = tmp_path / "sub" / "entry.npz"
+    assert atomic_write_bytes(path, b"old") == path and path.read_bytes() == b"old"  # parents made
+    with pytest.raises(TypeError):
+        atomic_write_bytes(path, "not bytes")  # fails while writing the temporary file
+    assert path.read_bytes() == b"old" and sorted(p.name for p in path.parent.iterdir()) == ["entry.npz"]
+
+    import os
+
+    sources = []
+    real_replace = os.replace
+    monkeypatch.setattr(os, "replace", lambda src, dst: sources.append(src) or real_replace(src, dst))
+    atomic_write_bytes(str(path), b"new 1")
+    atomic_write_bytes(path, b"new 2")
+    assert path.read_bytes() == b"new 2"
+    assert len(set(sources)) == 2 and all(Path(s).parent == path.parent for s in sources)  # no fixed .tmp name

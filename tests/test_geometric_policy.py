@@ -6,11 +6,12 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from zerograsp_env.policies import make_policy
 from policy.geometric import GeometricConfig, GeometricPolicy
+from policy.memory import RepeatConfig, RepeatMemory
 from zerograsp_env.camera import depth_to_points_world
-from zerograsp_env.hand import MAX_OPENING_M
 from zerograsp_env.grasp import invalid_action_reason
+from zerograsp_env.hand import MAX_OPENING_M
+from zerograsp_env.policies import fallback_grasp, make_policy
 
 OBS_KEYS = ("rgb", "depth", "segmentation", "intrinsics", "cam_to_world", "robot_qpos")
 
@@ -82,31 +83,49 @@ def test_act_reads_only_the_observation(scenes):
     np.testing.assert_array_equal(g2.to_action(), out.grasp.to_action())
 
 
-def test_deterministic_given_obs_and_seed(scenes):
+def test_deterministic_given_obs_seed_and_earlier_attempts(scenes):
     obs, _ = scenes[1]
     a = GeometricPolicy(seed=3).act(obs).grasp.to_action()
     b = GeometricPolicy(seed=3).act(obs).grasp.to_action()
     np.testing.assert_array_equal(a, b)
     pol = GeometricPolicy(seed=3)
     pol.act(obs)
-    np.testing.assert_array_equal(pol.act(obs).grasp.to_action(), a)  # the same obs again
-    pol.reset(3)
+    pol.reset(3)  # a new episode forgets the attempt
     np.testing.assert_array_equal(pol.act(obs).grasp.to_action(), a)
 
 
-def test_fallback_without_a_valid_grasp(scenes):
+def test_a_second_attempt_does_not_repeat_the_first(scenes):
     obs, _ = scenes[0]
-    # No object in the segmentation: still a valid grasp, aimed at the table in view.
+    pol = GeometricPolicy()
+    first = pol.act(obs)
+    second = pol.act(obs)  # e.g. the first attempt failed and nothing moved
+    assert second.debug["attempts_remembered"] == 1
+    memory = RepeatMemory(pol.config.repeat)
+    memory.remember(first.grasp)
+    assert not memory.repeats(second.grasp.position_world_m[None], second.grasp.rotation_world[None])[0, 0]
+
+
+def test_repeat_settings_reach_the_memory():
+    pol = GeometricPolicy(GeometricConfig(repeat_distance_m=0.05, repeat_angle_deg=12.0, repeat_penalty=0.7))
+    assert pol._memory.config == RepeatConfig(0.05, 12.0, 0.7)
+    assert GeometricConfig().repeat == RepeatConfig(0.015, 25.0, 0.5)  # the policy's own values
+
+
+def test_fallback_is_the_shared_fallback_grasp(scenes):
+    obs, _ = scenes[0]
+    # Nothing fits a 1 mm opening: zerograsp_env.policies.fallback_grasp, exactly.
+    out = GeometricPolicy(GeometricConfig(max_object_width_m=0.001)).act(obs)
+    assert out.debug["fallback"] and out.debug["target_label"] is None
+    expected = fallback_grasp(obs)
+    np.testing.assert_array_equal(out.grasp.to_action(), expected.to_action())
+    assert out.grasp.width_m == MAX_OPENING_M
+    np.testing.assert_allclose(out.grasp.approach_world, [0.0, 0.0, -1.0])
+    assert np.linalg.norm(out.grasp.position_world_m[:2] - observed_centroid(obs, 1)[:2]) < 0.02
+    assert any(r == "too_wide" for _, r in out.rejected)
+    # No object in the segmentation: no grasp (the evaluation logs a failed attempt).
     empty = dict(obs, segmentation=np.zeros_like(obs["segmentation"]))
     out = GeometricPolicy().act(empty)
-    assert out.debug["fallback"] and out.grasp is not None
-    assert invalid_action_reason(out.grasp.to_action()) is None
-    # Nothing fits a 1 mm opening: top-down at the centroid of the mask, fully open.
-    out = GeometricPolicy(GeometricConfig(max_object_width_m=0.001)).act(obs)
-    assert out.debug["fallback"] and out.grasp.width_m == MAX_OPENING_M
-    assert np.linalg.norm(out.grasp.position_world_m[:2] - observed_centroid(obs, 1)[:2]) < 0.02
-    np.testing.assert_allclose(out.grasp.approach_world, [0.0, 0.0, -1.0])
-    assert any(r == "too_wide" for _, r in out.rejected)
+    assert out.debug["fallback"] and out.grasp is None
 
 
 def test_bad_observation_shapes(scenes):

@@ -1,20 +1,29 @@
-"""GraspNet-style grasp AP on hand-made scenes whose result is computed by hand."""
+"""GraspNet-style grasp AP on hand-made scenes whose result is computed by hand; the command
+line's checks."""
 
 import numpy as np
 import pytest
 
-from zerograsp_env.policies import PolicyOutput
+import zerograsp_env.evaluation.grasp_ap as grasp_ap_mod
+from zerograsp_env.cli import config_from_args
+from zerograsp_env.errors import ZeroGraspError
 from zerograsp_env.evaluation.grasp_ap import (
-    APConfig,
-    contact_quality,
+    GraspAPRunConfig,
+    build_parser,
     evaluate_items,
-    evaluate_scene,
+    main,
     markdown_table,
     observation_from_item,
-    precision_at_k,
     ranked_rows,
+)
+from zerograsp_env.evaluation.grasp_ap_metric import (
+    APConfig,
+    contact_quality,
+    evaluate_scene,
+    precision_at_k,
     summarize,
 )
+from zerograsp_env.policies import PolicyOutput
 from zerograsp_env.hand import PAD_HALF_LENGTH_M
 from zerograsp_env.grasp import Grasp, actions_from_graspnet_array
 
@@ -303,3 +312,29 @@ def test_evaluate_items_camera_frame_ground_truth(scene):
     assert res["stub"]["scenes"][0]["successes_per_mu"]["0.6"] == 2
     table = markdown_table(res)
     assert "| stub |" in table and f"{direct.ap:.2f}" in table
+
+
+def test_cli_options_build_the_run_config():
+    args = build_parser().parse_args(["--data", "/d", "--policies", "geometric,oracle,geometric", "--scenes", "3",
+                                      "--clean-depth", "--open-margin", "0.01", "--split", "val"])
+    run = config_from_args(GraspAPRunConfig, args)
+    assert run == GraspAPRunConfig(data="/d", split="val", policies=("geometric", "oracle"), scenes=3,
+                                   clean_depth=True, open_margin=0.01)
+    assert build_parser().parse_args(["--data", "/d", "--no-progress"]).quiet
+
+
+@pytest.mark.parametrize("argv, message", [
+    ([], "data"),
+    (["--data", "/nonexistent", "--scenes", "0"], "scenes must be"),
+    (["--data", "/nonexistent", "--policies", "geometric,nope"], "unknown policy 'nope'"),
+])
+def test_bad_arguments_give_one_line_and_exit_2(argv, message, capsys, monkeypatch):
+    monkeypatch.setattr(grasp_ap_mod, "evaluate_items", lambda *a, **k: pytest.fail("evaluation started"))
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and message in err[0]
+
+
+def test_run_config_validation():
+    with pytest.raises(ZeroGraspError, match="policies"):
+        GraspAPRunConfig(data="/d", policies=())

@@ -1,4 +1,4 @@
-"""A priori graspability from physics-verified label grasps (policy.graspability)."""
+"""A priori graspability from physics-verified label grasps (zerograsp_env.evaluation.graspability)."""
 
 from dataclasses import dataclass
 
@@ -6,8 +6,16 @@ import numpy as np
 import pytest
 import trimesh
 
-from zerograsp_env.evaluation.graspability import load_label_records, scene_graspability
+import zerograsp_env.evaluation.graspability as graspability_mod
+from zerograsp_env.cli import config_from_args
 from zerograsp_env.errors import ZeroGraspError
+from zerograsp_env.evaluation.graspability import (
+    GraspabilityRunConfig,
+    build_parser,
+    load_label_records,
+    main,
+    scene_graspability,
+)
 
 TOP_DOWN = np.column_stack([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
 PAD_HALF = 0.00925
@@ -82,3 +90,38 @@ def test_missing_record_is_reported_by_name(tmp_path):
     cube = _box(1, "cube", (0.04, 0.04, 0.06), (0.5, 0.0, 0.03))
     with pytest.raises(ZeroGraspError, match="cube"):
         scene_graspability([cube], {}, lambda g: True)
+
+
+def test_cli_resolves_the_objects_and_tests_the_scenes_of_its_config(tmp_path, monkeypatch, capsys):
+    seen = {}
+
+    def fake_resolve(spec, object_scale, workers, progress):
+        seen["objects"] = (spec, object_scale, workers)
+        return str(tmp_path), "normalize", {"source": "folder"}
+
+    def fake_scenes(eval_cfg, labels_dir, progress=True):
+        seen["eval"], seen["labels"] = eval_cfg, labels_dir
+        return {"scenes": [{"scene": 0, "objects": [{"name": "x", "graspable": False, "label_grasps": 3,
+                                                     "free_grasps": 0, "reachable": False}]}],
+                "graspable": 0, "objects": 1}
+
+    monkeypatch.setattr(graspability_mod, "resolve_objects", fake_resolve)
+    monkeypatch.setattr(graspability_mod, "graspability_for_scenes", fake_scenes)
+    js = tmp_path / "g.json"
+    argv = ["--labels", "/zg", "--objects", str(tmp_path), "--object-scale", "normalize", "--scenes", "2",
+            "--seed", "5", "--objects-per-scene", "2-3", "--width", "320", "--height", "240", "--json", str(js), "--quiet"]
+    assert main(argv) == 0
+    assert seen["objects"] == (str(tmp_path), "normalize", 2) and seen["labels"] == "/zg"
+    e = seen["eval"]
+    assert (e.scenes, e.seed, e.objects_per_scene, e.width, e.height) == (2, 5, (2, 3), 320, 240)
+    assert (e.object_dir, e.object_scale) == (str(tmp_path), "normalize")
+    out = capsys.readouterr().out
+    assert "x" in out and "not graspable" in out and "0 of 1 objects graspable" in out
+    assert js.is_file() and '"graspable": 0' in js.read_text()
+
+
+def test_cli_without_labels_is_one_line_and_exit_2(capsys):
+    assert main(["--objects", "builtin"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and "--labels" in err[0]
+    assert config_from_args(GraspabilityRunConfig, build_parser().parse_args(["--labels", "/zg"])).objects == "test"

@@ -312,3 +312,50 @@ def test_masks_from_env_depth_match_the_simulator_segmentation():
         ious = _best_ious(pred, truth)
         for g in np.flatnonzero(visible >= 500):
             assert ious[g] >= 0.7, (rgb is not None, g + 1, ious)
+
+
+# ----------------------------------------------------------------------------------------------
+# Stage internals against per-pixel references.
+
+
+def test_fill_dropouts_matches_a_per_pixel_vote():
+    from policy.instance_clustering import fill_dropouts
+
+    rng = np.random.default_rng(0)
+    labels = rng.integers(0, 4, (40, 50)).astype(np.int32)
+    labels[:, :25] = np.where(rng.random((40, 25)) < 0.8, 2, labels[:, :25])  # a region mostly of label 2
+    valid = rng.random(labels.shape) > 0.3
+    labels[~valid] = 0
+    out = fill_dropouts(labels, valid)
+    expected = labels.copy()
+    for v in range(40):
+        for u in range(50):
+            if valid[v, u]:
+                continue
+            votes = np.zeros(4, int)  # index 0: valid background neighbours
+            for dv in (-1, 0, 1):
+                for du in (-1, 0, 1):
+                    y, x = v + dv, u + du
+                    if (dv or du) and 0 <= y < 40 and 0 <= x < 50 and valid[y, x]:
+                        votes[labels[y, x]] += 1
+            best = 1 + int(np.argmax(votes[1:]))
+            if votes[best] > votes[0] and 2 * votes[best] > votes[1:].sum():
+                expected[v, u] = best
+    np.testing.assert_array_equal(out, expected)
+    assert (out != labels).any()
+
+
+@pytest.mark.parametrize("dv, du", [(0, 3), (3, 0), (2, -3), (-3, 2), (-1, -1)])
+def test_shift_is_a_neighbour_lookup(dv, du):
+    from policy.instance_clustering import _shift
+
+    x = np.arange(7 * 9 * 2, dtype=float).reshape(7, 9, 2)
+    y = _shift(x, dv, du, np.nan)
+    for v in range(7):
+        for u in range(9):
+            if 0 <= v + dv < 7 and 0 <= u + du < 9:
+                np.testing.assert_array_equal(y[v, u], x[v + dv, u + du])
+            else:
+                assert np.all(np.isnan(y[v, u]))
+    b = _shift(x[..., 0] > 20, dv, du, False)
+    assert b.dtype == bool and b.shape == (7, 9)

@@ -187,6 +187,15 @@ def test_prepare_library_small(tmp_path):
     assert len(find_mesh_files(tmp_path)) == 6
 
 
+def test_prepare_library_in_worker_processes_gives_the_same_stats(tmp_path):
+    """Two spawned workers (the shared task pool) decompose the same objects as one inline."""
+    config = LibraryConfig(num_objects=3, families=("box",))
+    inline = prepare_library(tmp_path / "inline", config, workers=1, progress=False)
+    pooled = prepare_library(tmp_path / "pooled", config, workers=2, progress=False)
+    assert pooled["hulls_per_object"] == inline["hulls_per_object"] == {"box_0000": 1, "box_0001": 1, "box_0002": 1}
+    assert pooled["failures"] == {} and list(pooled["seconds_per_object"]) == ["box_0000", "box_0001", "box_0002"]
+
+
 def test_mug_handle_stays_between_base_and_rim():
     for seed in range(8):
         mug = generate_shape("mug", np.random.default_rng(seed))

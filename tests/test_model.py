@@ -117,7 +117,6 @@ def test_presets_and_errors():
     assert set(CONFIGS) == {"zerograsp", "octree-unet", "tiny"}
     full = get_config("zerograsp")
     assert full.voxel_size_m() == pytest.approx(0.005) and full.voxel_size_m(full.latent_depth) == pytest.approx(0.04)
-    assert (full.graspness_weight, full.quality_weight, full.width_weight, full.depth_weight, full.kl_weight) == (5, 5, 2.5, 2.5, 0.5)
     with pytest.raises(ZeroGraspError, match="octree-unet"):
         get_config("zero-grasp")
     with pytest.raises(ZeroGraspError, match="Available fields"):
@@ -127,6 +126,31 @@ def test_presets_and_errors():
     # round trip through a checkpoint-style dict (tuples come back as lists)
     d = {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(full).items()}
     assert type(full)(**d) == full
+
+
+WEIGHTED_TERMS = ("occ", "normal", "sdf", "graspness", "quality", "angle", "width", "depth")
+
+
+def test_each_loss_weight_scales_only_its_term(batch, cfg):
+    """total = sum of weight x term: zeroing one weight removes exactly that term, doubling it
+    adds it once more, and the unweighted terms do not depend on the weights."""
+    torch.manual_seed(0)
+    with torch.no_grad():
+        pred = ZeroGraspNet(cfg)(batch)  # one prediction, scored under different weights
+    total, terms = zerograsp_loss(pred, batch, cfg)
+    for term in WEIGHTED_TERMS:
+        w = getattr(cfg, f"{term}_weight")
+        assert w > 0 and terms[term] > 0, term  # else the checks below prove nothing
+        zero_total, zero_terms = zerograsp_loss(pred, batch, dataclasses.replace(cfg, **{f"{term}_weight": 0.0}))
+        assert float(total - zero_total) == pytest.approx(w * float(terms[term]), rel=1e-4), term
+        assert all(torch.equal(zero_terms[k], terms[k]) for k in terms if k != "total"), term
+        double_total, _ = zerograsp_loss(pred, batch, dataclasses.replace(cfg, **{f"{term}_weight": 2 * w}))
+        assert float(double_total - total) == pytest.approx(w * float(terms[term]), rel=1e-4), term
+    no_weights = dataclasses.replace(cfg, kl_weight=0.0, **{f"{t}_weight": 0.0 for t in WEIGHTED_TERMS})
+    assert float(zerograsp_loss(pred, batch, no_weights)[0]) == 0.0
+    if "kl" in terms:  # the KL weight is annealed from 0 at step 0 to kl_weight
+        assert float(total - zerograsp_loss(pred, batch, cfg, step=0)[0]) == pytest.approx(
+            cfg.kl_weight * float(terms["kl"]), rel=1e-4)
 
 
 def test_batch_targets(batch, cfg, scenes):
@@ -300,3 +324,34 @@ def test_multi_object_attention_stays_within_a_scene_and_is_translation_invarian
     assert not torch.allclose(enc(x, pos * 2, scene), y, atol=1e-3)
     with pytest.raises(ValueError, match="ordered by scene"):
         enc(x, pos, scene.flip(0))
+
+
+def test_the_network_imports_after_the_env_has_rendered():
+    """ocnn's Triton bundles an LLVM that clashes with Mesa's llvmpipe (policy/__init__.py): in a
+    fresh process, render first (EGL, and OSMesa whose import alone loads llvmpipe), then import
+    the network and run it. Both processes run at the same time."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = (
+        "import sys, gymnasium as gym, zerograsp_env, torch\n"
+        "env = gym.make('ZeroGraspPick-v0', num_objects=1, width=64, height=48)\n"
+        "obs, _ = env.reset(seed=0)\n"
+        "assert obs['rgb'].any() and 'triton' not in sys.modules\n"
+        "from policy.model import ZeroGraspNet, get_config\n"
+        "assert 'triton' in sys.modules\n"
+        "print(sum(p.numel() for p in ZeroGraspNet(get_config('tiny')).parameters()))\n"
+        "env.close()\n"
+    )
+    root = Path(__file__).resolve().parents[1]
+    procs = {
+        gl: subprocess.Popen([sys.executable, "-c", code], cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True, env={**os.environ, "MUJOCO_GL": gl, "PYOPENGL_PLATFORM": gl})
+        for gl in ("egl", "osmesa")
+    }
+    for gl, proc in procs.items():
+        out, err = proc.communicate(timeout=300)
+        assert proc.returncode == 0, (gl, proc.returncode, err[-2000:])  # -11: the segfault
+        assert int(out.split()[-1]) > 0, gl

@@ -96,8 +96,8 @@ def test_collision_filter_matches_check_grasps_on_a_cup():
     surface = surface_ground_truth(cup, ObjectLabelConfig(), rng)[:2]
     counts = []
     tiny = 1e-6  # a hand of paper-thin boxes hardly collides
-    ghost = HandGeometry(finger_thickness_m=tiny, palm_depth_m=tiny, palm_width_m=tiny,
-                         palm_height_m=tiny, wrist_length_m=tiny, wrist_half_width_m=tiny)
+    ghost = HandGeometry(pad_thickness_m=tiny, finger_thickness_m=tiny, finger_body_inset_m=0.0, palm_depth_m=tiny,
+                         palm_width_m=tiny, palm_height_m=tiny, wrist_length_m=tiny, wrist_half_width_m=tiny)
     for hand in (ghost, HandGeometry()):
         cfg = ObjectLabelConfig(grasp_points=128, hand=hand)
         g = sample_grasp_candidates(cup, cfg, np.random.default_rng(1), surface=surface)

@@ -11,10 +11,12 @@ import pytest
 import zerograsp_env  # noqa: F401  (registers the env; loads pinocchio first)
 import gymnasium as gym
 
-from zerograsp_env.policies import PolicyOutput
-from zerograsp_env.hand import HandGeometry
+from zerograsp_env.drawing import gripper_line_strips
+from zerograsp_env.executor import FAILURE_REASONS
 from zerograsp_env.grasp import Grasp
-from zerograsp_env.recording import TrialRecorder, gripper_line_strips
+from zerograsp_env.hand import HandGeometry
+from zerograsp_env.policies import PolicyOutput
+from zerograsp_env.recording import TrialRecorder
 
 TOP_DOWN = np.column_stack([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], np.cross([0.0, 0.0, -1.0], [0.0, 1.0, 0.0])])
 
@@ -88,7 +90,7 @@ def test_rrd_file_is_valid(recorded):
 
 
 def test_rrd_contains_expected_entities(recorded):
-    path, _, info, *_ = recorded
+    path, *_ = recorded
     res = _rerun("print", str(path))
     assert res.returncode == 0, res.stderr
     out = res.stdout
@@ -100,7 +102,21 @@ def test_rrd_contains_expected_entities(recorded):
     ):
         assert f" - {entity} " in out, entity
     assert "Mesh3D:vertex_positions" in out and "Pinhole:image_from_camera" in out
-    assert info["attempt"] is not None
+
+
+def test_the_logged_outcome_is_the_env_attempt_record(recorded):
+    """What log_attempt got as the outcome: the step's record of the first attempt, on the
+    scene's one object, with a success flag and a reason that agree."""
+    _, env, info, *_ = recorded
+    attempt = info["attempt"]
+    assert attempt["attempt"] == 1 and attempt["object_attempt"] == 1
+    assert attempt["object"] == info["objects"][0]["name"] and attempt["object_label"] == 1
+    assert isinstance(attempt["success"], bool) and attempt["sim_time_s"] > 0
+    if attempt["success"]:
+        assert attempt["failure_reason"] is None
+    else:
+        assert attempt["failure_reason"] in FAILURE_REASONS
+    assert info["attempt_log"] == [attempt]
 
 
 def test_log_body_poses_leaves_sim_data_untouched(recorded, tmp_path):

@@ -5,7 +5,7 @@ import json
 import pytest
 import torch
 
-from policy.model import ZeroGraspNet, get_config
+from policy.model import ZeroGraspNet, get_config, kl_weight_at
 from policy.train import TrainConfig, train
 from policy.weights import load_model, load_weights, save_weights
 from zerograsp_env.errors import ZeroGraspError
@@ -29,8 +29,12 @@ def test_training_writes_checkpoint_log_curves_and_weights(run):
     train_rows = [r for r in rows if r["kind"] == "train"]
     val_rows = [r for r in rows if r["kind"] == "val"]
     assert [r["step"] for r in train_rows] == [1, 2, 3, 4]
-    for term in ("total", "occ", "normal", "sdf", "graspness", "quality", "angle", "width", "depth", "kl"):
-        assert term in train_rows[0], term
+    cfg = get_config("tiny")
+    for row in train_rows:  # every logged total is the weighted sum of the logged terms (one step per row)
+        weighted = sum(getattr(cfg, f"{t}_weight") * row[t]
+                       for t in ("occ", "normal", "sdf", "graspness", "quality", "angle", "width", "depth"))
+        weighted += kl_weight_at(cfg, row["step"] - 1) * row["kl"]
+        assert row["total"] == pytest.approx(weighted, rel=1e-4), row
     assert [r["step"] for r in val_rows] == [2, 4]
     assert {"val_total", "val_f1", "val_nc"} <= set(val_rows[-1])
     assert (out / "curves.png").stat().st_size > 1000

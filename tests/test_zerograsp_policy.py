@@ -18,9 +18,9 @@ import dataclasses
 import numpy as np
 import pytest
 
+from policy.memory import RepeatConfig
 from policy.model import get_config
 from policy.zerograsp import ZeroGraspConfig, ZeroGraspPolicy
-from tests.test_contact_refinement import box_surface
 from zerograsp_env.errors import ZeroGraspError
 from zerograsp_env.grasp import Grasp, actions_from_graspnet_array
 
@@ -66,8 +66,9 @@ GRASPS = {
 }
 
 
-def _prediction(box, grasps, seed):
-    pts = box_surface(*box, n=3000, seed=seed)
+def _prediction(box, grasps, seed, surface):
+    """One object's network output: ``surface(lo, hi, n, seed)`` points of ``box`` + ``grasps``."""
+    pts = surface(*box, n=3000, seed=seed)
     normals = np.zeros_like(pts)  # outward face normals of the box
     lo, hi = np.asarray(box[0]), np.asarray(box[1])
     for axis in range(3):
@@ -97,10 +98,15 @@ def _prediction(box, grasps, seed):
 
 
 class StubNet:
-    """Stands in for ZeroGraspNet: fixed reconstructions; the second shape sample widens box A."""
+    """Stands in for ZeroGraspNet: fixed reconstructions; the second shape sample widens box A.
 
-    def __init__(self):
+    Args:
+        surface: The ``sample_box_surface`` fixture (tests/conftest.py).
+    """
+
+    def __init__(self, surface):
         self.config = get_config("tiny")
+        self.surface = surface
         self.calls = 0
 
     def eval(self):
@@ -108,16 +114,23 @@ class StubNet:
 
     def predict_samples(self, batch, num_samples, generator=None, with_mean=False):
         self.calls += 1
-        mean = [_prediction(BOX_A, list(GRASPS.values()), 0), _prediction(BOX_B, [], 1)]
+        f = self.surface
+        mean = [_prediction(BOX_A, list(GRASPS.values()), 0, f), _prediction(BOX_B, [], 1, f)]
         wide_a = ([0.48, -0.03, 0.0], [0.52, 0.03, 0.05])  # the fingers of "good" / "dup" hit it
-        samples = [mean, [_prediction(wide_a, [], 2), _prediction(BOX_B, [], 3)]][:num_samples]
+        samples = [mean, [_prediction(wide_a, [], 2, f), _prediction(BOX_B, [], 3, f)]][:num_samples]
         return [[mean]] + [[s] for s in samples]
 
 
-def _policy(**overrides):
-    overrides.setdefault("extra_approaches_deg", ())  # only the predicted approaches
-    overrides.setdefault("min_score", 0.01)  # only the four stub grasps (the other points score 0)
-    return ZeroGraspPolicy(dataclasses.replace(ZeroGraspConfig(), **overrides), model=StubNet())
+@pytest.fixture()
+def stub_policy(sample_box_surface):
+    """``stub_policy(**config_overrides)``: a ZeroGraspPolicy on :class:`StubNet`."""
+
+    def make(**overrides):
+        overrides.setdefault("extra_approaches_deg", ())  # only the predicted approaches
+        overrides.setdefault("min_score", 0.01)  # only the four stub grasps (the other points score 0)
+        return ZeroGraspPolicy(dataclasses.replace(ZeroGraspConfig(), **overrides), model=StubNet(sample_box_surface))
+
+    return make
 
 
 def _obs():
@@ -138,9 +151,9 @@ def _which(grasp):
     return min(GRASPS, key=dist)
 
 
-def test_pipeline_refines_rejects_and_suppresses():
+def test_pipeline_refines_rejects_and_suppresses(stub_policy):
     obs = _obs()
-    pred = _policy(num_shape_samples=0).predict(obs["rgb"], obs["depth"], K, T_CAM, obs["segmentation"])
+    pred = stub_policy(num_shape_samples=0).predict(obs["rgb"], obs["depth"], K, T_CAM, obs["segmentation"])
     names = [_which(g) for g in pred.grasps]
     assert names == ["good"]  # coll: collision, dup: NMS, empty: empty
     reasons = {r for _, r in pred.rejected}
@@ -156,48 +169,56 @@ def test_pipeline_refines_rejects_and_suppresses():
     assert [r["label"] for r in pred.reconstructions] == [1, 2]
 
 
-def test_ablations_change_the_pipeline():
+def test_ablations_change_the_pipeline(stub_policy):
     obs = _obs()
     args = (obs["rgb"], obs["depth"], K, T_CAM, obs["segmentation"])
-    no_coll = _policy(num_shape_samples=0, collision="none").predict(*args)
+    no_coll = stub_policy(num_shape_samples=0, collision="none").predict(*args)
     assert _which(no_coll.grasps[0]) == "coll"
-    depth_coll = _policy(num_shape_samples=0, collision="depth").predict(*args)
+    depth_coll = stub_policy(num_shape_samples=0, collision="depth").predict(*args)
     assert "coll" not in [_which(g) for g in depth_coll.grasps]  # B's top face is observed
-    no_refine = _policy(num_shape_samples=0, refine=False).predict(*args)
+    no_refine = stub_policy(num_shape_samples=0, refine=False).predict(*args)
     assert no_refine.grasps[0].width_m == pytest.approx(0.04)  # the predicted span, unrefined
 
 
-def test_shape_samples_lower_the_score_of_unstable_grasps():
+def test_shape_samples_lower_the_score_of_unstable_grasps(stub_policy):
     obs = _obs()
-    pred = _policy(num_shape_samples=2, stability_weight=0.5).predict(obs["rgb"], obs["depth"], K, T_CAM, obs["segmentation"])
+    pred = stub_policy(num_shape_samples=2, stability_weight=0.5).predict(obs["rgb"], obs["depth"], K, T_CAM, obs["segmentation"])
     # "good" collides with the widened box A in 1 of 2 samples: 0.9 x (1 - 0.5 + 0.5 x 0.5)
     assert _which(pred.grasps[0]) == "good"
     assert pred.grasps[0].score == pytest.approx(0.9 * 0.75, abs=1e-6)
 
 
-def test_act_replans_away_from_an_earlier_attempt():
+def test_act_replans_away_from_an_earlier_attempt(stub_policy):
     obs = _obs()
-    policy = _policy(num_shape_samples=0)
+    policy = stub_policy(num_shape_samples=0)
     first = policy.act(obs)
     assert isinstance(first.grasp, Grasp) and not first.debug["fallback"]
     assert first.grasp.score == pytest.approx(0.9)
     assert len(first.reconstructions) == 2 and first.masks.shape == (H, W)
-    second = policy.act(obs)  # same view again: the earlier attempt is penalised
-    assert second.debug["counts"]["repeats_penalised"] >= 1
+    second = policy.act(obs)  # same view again: the earlier attempt is penalised (policy.memory)
+    assert second.debug["counts"]["repeats_penalised"] >= 1 and second.debug["attempts_remembered"] == 1
     assert second.grasp.score == pytest.approx(0.9 * policy.config.repeat_penalty)
+    third = policy.act(obs)  # it repeats both earlier attempts now: the penalty once per attempt
+    assert third.grasp.score == pytest.approx(0.9 * policy.config.repeat_penalty**2)
     policy.reset()
     assert policy.act(obs).grasp.score == pytest.approx(0.9)
 
 
-def test_errors_and_depth_masks():
+def test_repeat_settings_reach_the_memory(stub_policy):
+    policy = stub_policy(repeat_distance_m=0.05, repeat_angle_deg=12.0, repeat_penalty=0.7)
+    assert policy._memory.config == RepeatConfig(0.05, 12.0, 0.7)
+    assert ZeroGraspConfig().repeat == RepeatConfig(0.02, 30.0, 0.3)  # the policy's own values
+
+
+def test_errors_and_depth_masks(stub_policy):
     obs = _obs()
     with pytest.raises(ZeroGraspError, match="masks"):
-        _policy().predict(obs["rgb"], obs["depth"], K, T_CAM)
+        stub_policy().predict(obs["rgb"], obs["depth"], K, T_CAM)
     with pytest.raises(ValueError, match="rgb"):
-        _policy().predict(obs["rgb"][:10], obs["depth"], K, T_CAM, obs["segmentation"])
+        stub_policy().predict(obs["rgb"][:10], obs["depth"], K, T_CAM, obs["segmentation"])
     with pytest.raises(ZeroGraspError, match="collision"):
         ZeroGraspConfig(collision="mesh")
-    pred = _policy(masks="depth", num_shape_samples=0).predict(obs["rgb"], obs["depth"], K, T_CAM)
+    pred = stub_policy(masks="depth", num_shape_samples=0).predict(obs["rgb"], obs["depth"], K, T_CAM)
     assert len(np.unique(pred.masks[pred.masks > 0])) == 2  # the two boxes, found from depth alone
 
 
@@ -225,10 +246,10 @@ def test_shipped_weights_drive_the_policy_in_the_env(name):
     env.close()
 
 
-def test_decoding_closes_along_the_normal_and_adds_downward_approaches():
+def test_decoding_closes_along_the_normal_and_adds_downward_approaches(sample_box_surface):
     from policy.grasp_decoding import decode_grasps
 
-    pred = _prediction(BOX_A, [GRASPS["good"]], 0)
+    pred = _prediction(BOX_A, [GRASPS["good"]], 0, sample_box_surface)
     R_cam_world = np.linalg.inv(T_CAM)[:3, :3]
     pred["approach"][-1] = R_cam_world @ np.array([1.0, 0.0, 0.3]) / np.linalg.norm([1.0, 0.0, 0.3])  # sideways, tilted
     c = decode_grasps(pred, T_CAM, 0, max_grasps=1, extra_approaches_deg=(0.0, 35.0, -35.0))
@@ -246,9 +267,9 @@ def test_decoding_closes_along_the_normal_and_adds_downward_approaches():
     np.testing.assert_allclose(c.rotations[0, :, 0], DOWN, atol=1e-6)  # replaced by the downward approach
 
 
-def test_no_collision_ablation_skips_every_collision_test_including_the_shape_samples():
+def test_no_collision_ablation_skips_every_collision_test_including_the_shape_samples(stub_policy):
     obs = _obs()
-    pred = _policy(num_shape_samples=2, collision="none").predict(obs["rgb"], obs["depth"], K, T_CAM, obs["segmentation"])
+    pred = stub_policy(num_shape_samples=2, collision="none").predict(obs["rgb"], obs["depth"], K, T_CAM, obs["segmentation"])
     # "coll" collides with B in every shape: unpenalised here, it must stay first with its own score
     assert _which(pred.grasps[0]) == "coll"
     assert pred.grasps[0].score == pytest.approx(0.95, abs=1e-6)
@@ -260,22 +281,27 @@ class _LowGraspNet(StubNet):
 
     def predict_samples(self, batch, num_samples, generator=None, with_mean=False):
         low = _grasp_point([0.5, -0.02, 0.0095], DOWN, [0, 1, 0], 0.04, 0.9)
-        return [[[_prediction(BOX_A, [low], 0), _prediction(BOX_B, [], 1)]]]
+        return [[[_prediction(BOX_A, [low], 0, self.surface), _prediction(BOX_B, [], 1, self.surface)]]]
 
 
-def test_a_grasp_into_the_table_is_backed_off_along_the_approach():
+def test_a_grasp_into_the_table_is_backed_off_along_the_approach(sample_box_surface):
+    """The TCP backs off to the first collision-free offset of ``collision_backoffs_m`` (which
+    one depends on the hand model: the palm must also clear B's 6 cm top face)."""
     obs = _obs()
     args = (obs["rgb"], obs["depth"], K, T_CAM, obs["segmentation"])
+    offsets = tuple(0.005 * k for k in range(7))  # 0 .. 3 cm
     cfg = dataclasses.replace(ZeroGraspConfig(), extra_approaches_deg=(), min_score=0.01, refine=False,
-                              num_shape_samples=0)
-    pred = ZeroGraspPolicy(cfg, model=_LowGraspNet()).predict(*args)
+                              num_shape_samples=0, collision_backoffs_m=offsets)
+    pred = ZeroGraspPolicy(cfg, model=_LowGraspNet(sample_box_surface)).predict(*args)
     assert len(pred.grasps) == 1 and pred.counts["backed_off"] == 1
     g = pred.grasps[0]
-    # 5 mm clears the table but leaves the palm 0.75 mm into B's top (6 cm): 10 mm is the first free offset
-    assert g.position_world_m[2] == pytest.approx(0.0095 + 0.01, abs=1e-6)
-    assert g.score == pytest.approx(0.9 * (1 - cfg.backoff_penalty_per_m * 0.01), abs=1e-6)
-    strict = dataclasses.replace(cfg, collision_backoffs_m=(0.0,))
-    assert len(ZeroGraspPolicy(strict, model=_LowGraspNet()).predict(*args).grasps) == 0
+    backoff = g.position_world_m[2] - 0.0095  # the approach is straight down
+    k = int(np.argmin(np.abs(np.array(offsets) - backoff)))
+    assert k > 0 and backoff == pytest.approx(offsets[k], abs=1e-6)
+    assert g.score == pytest.approx(0.9 * (1 - cfg.backoff_penalty_per_m * offsets[k]), abs=1e-6)
+    # every smaller offset collides (with the table or with B): none of them alone gives a grasp
+    strict = dataclasses.replace(cfg, collision_backoffs_m=offsets[:k])
+    assert len(ZeroGraspPolicy(strict, model=_LowGraspNet(sample_box_surface)).predict(*args).grasps) == 0
 
 
 @pytest.mark.parametrize("yaw_deg", [0.0, 30.0, 90.0])

@@ -10,14 +10,6 @@ Importing the package registers the gymnasium env ``ZeroGraspPick-v0``::
 # Pinocchio must be loaded before CoACD: CoACD's shared library breaks urdfdom's number
 # parsing ("Unable to parse component ... to a double") when it is loaded first.
 import pinocchio as _pinocchio  # noqa: F401  (import order matters, see above)
-
-# Triton (installed with torch, imported by ocnn) bundles its own LLVM and segfaults on import
-# once Mesa's llvmpipe has been loaded by an OpenGL context (EGL or OSMesa). Load it before any
-# renderer exists.
-try:
-    import triton as _triton  # noqa: F401
-except ImportError:  # torch is optional for the cell itself
-    pass
 from gymnasium.envs.registration import register
 
 register(

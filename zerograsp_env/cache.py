@@ -50,14 +50,29 @@ def content_hash(*parts: bytes | str | float | int) -> str:
     return h.hexdigest()[:24]
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (readers see the old file or the whole new one)."""
+def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically: readers (and a run started again after a crash) see
+    the old file or the whole new one, never a part.
+
+    The bytes go to a uniquely named temporary file in the same folder (so concurrent writers
+    never share one), are flushed to disk, and the file is renamed over ``path``; on any error
+    the temporary file is removed. Parent folders are created. This is the project's one atomic
+    write: serialise to memory first (``np.savez`` / ``torch.save`` into a ``BytesIO``, JSON
+    ``.encode()``), then call this.
+
+    Returns:
+        ``path`` as a :class:`~pathlib.Path`.
+    """
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    return path

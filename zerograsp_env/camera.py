@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+import trimesh
+from scipy import ndimage
 
 __all__ = [
     "CameraConfig",
@@ -25,8 +27,11 @@ __all__ = [
     "look_at_xyaxes",
     "cam_to_world_opencv",
     "depth_to_points_camera",
+    "depth_to_points_organised",
     "depth_to_points_world",
     "project_points",
+    "transform_points",
+    "unproject_pixels",
     "apply_depth_noise",
 ]
 
@@ -178,10 +183,51 @@ class CameraRenderer:
         return ids
 
 
+def transform_points(points_m: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """Points (..., 3) [m] mapped by a (4, 4) rigid transform (e.g. ``cam_to_world``).
+
+    :func:`trimesh.transform_points` on any leading shape (an organised (H, W, 3) image too).
+    """
+    p = np.asarray(points_m, dtype=np.float64)
+    return np.ascontiguousarray(trimesh.transform_points(p.reshape(-1, 3), T).reshape(p.shape))
+
+
+def unproject_pixels(u_px: np.ndarray, v_px: np.ndarray, depth_m: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Camera-frame (OpenCV) points (..., 3) [m] of pixels (u right, v down) at z-depths [m].
+
+    The one pinhole unprojection of the project: ``x = (u - cx) z / fx``, ``y = (v - cy) z / fy``.
+    ``u_px``, ``v_px`` and ``depth_m`` broadcast against each other (the result has their
+    broadcast shape plus a last axis of 3).
+    """
+    z = np.asarray(depth_m, dtype=np.float64)
+    x = (u_px - K[0, 2]) * z / K[0, 0]
+    y = (v_px - K[1, 2]) * z / K[1, 1]
+    x, y, z = np.broadcast_arrays(x, y, z)
+    return np.stack([x, y, z], axis=-1)
+
+
+def depth_to_points_organised(
+    depth_m: np.ndarray, K: np.ndarray, cam_to_world: np.ndarray | None = None
+) -> np.ndarray:
+    """(H, W, 3) point of every pixel [m]: camera frame (OpenCV), or world with ``cam_to_world``.
+
+    Pixels without a return (depth 0) give the camera centre; the caller masks them (and must
+    have replaced non-finite depths).
+    """
+    depth_m = np.asarray(depth_m)
+    if depth_m.ndim != 2:
+        raise ValueError(f"depth: expected shape (H, W), found {depth_m.shape}")
+    H, W = depth_m.shape
+    pts = unproject_pixels(np.arange(W, dtype=np.float64)[None, :], np.arange(H, dtype=np.float64)[:, None], depth_m, K)
+    return pts if cam_to_world is None else transform_points(pts, cam_to_world)
+
+
 def depth_to_points_camera(
     depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray | None = None
 ) -> np.ndarray:
     """Unproject a depth map to (N, 3) points in the camera frame (OpenCV) [m].
+
+    Points come in row-major pixel order (as ``np.nonzero``); see :func:`unproject_pixels`.
 
     Args:
         depth_m: (H, W) z-depth [m]; pixels with depth <= 0 are skipped.
@@ -197,33 +243,28 @@ def depth_to_points_camera(
             raise ValueError(f"mask: expected shape {depth_m.shape}, found {mask.shape}")
         valid &= mask.astype(bool)
     v, u = np.nonzero(valid)
-    z = depth_m[v, u].astype(np.float64)
-    x = (u - K[0, 2]) * z / K[0, 0]
-    y = (v - K[1, 2]) * z / K[1, 1]
-    return np.stack([x, y, z], axis=1)
+    return unproject_pixels(u, v, depth_m[v, u], K)
 
 
 def depth_to_points_world(
     depth_m: np.ndarray, K: np.ndarray, cam_to_world: np.ndarray, mask: np.ndarray | None = None
 ) -> np.ndarray:
     """Unproject a depth map to (N, 3) points in the world frame [m] (see depth_to_points_camera)."""
-    pts = depth_to_points_camera(depth_m, K, mask)
-    return pts @ cam_to_world[:3, :3].T + cam_to_world[:3, 3]
+    return transform_points(depth_to_points_camera(depth_m, K, mask), cam_to_world)
 
 
 def project_points(points_world_m: np.ndarray, K: np.ndarray, cam_to_world: np.ndarray):
-    """Project (N, 3) world points to pixels.
+    """Project world points (..., 3) [m] to pixels.
 
     Returns:
-        ``(uv, z)``: (N, 2) float pixel coordinates (u right, v down) and (N,) z-depth [m].
+        ``(uv, z)``: (..., 2) float pixel coordinates (u right, v down) and (...,) z-depth [m].
     """
-    world_to_cam = np.linalg.inv(cam_to_world)
-    pc = points_world_m @ world_to_cam[:3, :3].T + world_to_cam[:3, 3]
-    z = pc[:, 2]
+    pc = transform_points(points_world_m, np.linalg.inv(cam_to_world))
+    z = pc[..., 2]
     with np.errstate(divide="ignore", invalid="ignore"):
-        u = K[0, 0] * pc[:, 0] / z + K[0, 2]
-        v = K[1, 1] * pc[:, 1] / z + K[1, 2]
-    return np.stack([u, v], axis=1), z
+        u = K[0, 0] * pc[..., 0] / z + K[0, 2]
+        v = K[1, 1] * pc[..., 1] / z + K[1, 2]
+    return np.stack([u, v], axis=-1), z
 
 
 def apply_depth_noise(
@@ -237,9 +278,8 @@ def apply_depth_noise(
     disparity = disparity + rng.normal(0.0, config.disparity_sigma_px, size=depth.shape)
     disparity = np.round(disparity * config.subpixel_levels) / config.subpixel_levels
     noisy = np.where(valid & (disparity > 0), fb / np.maximum(disparity, 1e-9), 0.0)
-    padded = np.pad(depth, 1, mode="edge")
-    windows = np.lib.stride_tricks.sliding_window_view(padded, (3, 3))
-    span = windows.max(axis=(-1, -2)) - windows.min(axis=(-1, -2))
+    # depth span of each pixel's 3x3 neighbourhood (the border repeated outwards)
+    span = ndimage.maximum_filter(depth, size=3, mode="nearest") - ndimage.minimum_filter(depth, size=3, mode="nearest")
     edge = span > config.edge_jump_m
     drop = (edge & (rng.random(depth.shape) < config.edge_dropout_prob)) | (
         rng.random(depth.shape) < config.random_dropout_prob

@@ -1,4 +1,5 @@
-"""``python -m zerograsp_env.evaluate``: the closed-loop evaluation, kept at its documented path.
+"""``python -m zerograsp_env.evaluate``: the closed-loop evaluation (``zerograsp-evaluate``), kept
+at its documented path.
 
 The code lives in :mod:`zerograsp_env.evaluation.evaluate` (the evaluation layer); this module
 only forwards to it.

@@ -1,16 +1,42 @@
-"""Model-free collision check of the Panda hand against points and the table plane.
+"""Box model of the simulated Panda hand, and its collision check against points and the table.
 
-Gripper frame (GraspNet convention, origin at the TCP = centre between the finger pads):
-x = approach, y = closing direction, z = x × y. The hand is approximated by boxes:
+Gripper frame (GraspNet convention, origin at the TCP ``panda_hand_tcp``, the centre between
+the finger pads): x = approach, y = closing direction (towards the left finger
+``panda_leftfinger``), z = x × y. The hand is six axis-aligned boxes in that frame (named in
+:data:`HAND_BOX_NAMES`, in the order of :meth:`HandGeometry.boxes`), each the bounding box
+(rounded outwards to 0.1 mm) of part of the MuJoCo collision geometry of the robot built by
+:func:`zerograsp_env.robot.build_robot_spec` (``tests/test_hand.py`` measures the compiled model
+and checks that every collision vertex lies inside its body's boxes and every box face touches
+the geometry it bounds within 2 mm):
 
-* two fingers: ``x in [-finger_length + pad_half, pad_half]``, ``|y| in [w/2, w/2 + t]``,
-  ``|z| <= finger_height / 2``;
-* the palm behind the finger base, as wide as the hand;
-* an approach slab for the wrist and flange behind the palm.
+* per finger (``panda_leftfinger`` / ``panda_rightfinger``, four URDF boxes each) two boxes, both
+  moving with the opening ``w`` (the pads' inner faces lie at ``|y| = w/2``):
+
+  - the pad (the rubber fingertip box, exact): ``x in [pad_centre - pad_half_length,
+    fingertip]``, ``|y| in [w/2, w/2 + pad_thickness]`` (15.2 mm), ``|z| <= pad_height / 2``;
+  - the finger body (bounding box of the screw mount, carriage sledge and diagonal bar):
+    ``x in [finger_base, finger_body_front]``, ``|y| in [w/2 + finger_body_inset,
+    w/2 + finger_thickness]`` (2.4 to 26 mm), ``|z| <= finger_height / 2``. The diagonal bar
+    runs from the screw mount (outer, back) to the pad (inner, front), so this box is still up
+    to 11 mm larger than the finger in its front outer corner, behind the pad;
+
+  the fingertips (the pads' front faces) are at ``fingertip`` = 9.5 mm, the front 14.2 mm of
+  the finger (to ``finger_body_front``) is the pad alone;
+* the palm: the ``panda_hand`` collision mesh (its back part surrounds the flange, its front
+  face lies ahead of the finger base: the finger sledges run inside it);
+* the wrist: the ``panda_link7`` collision mesh (joint-7 housing and flange; ``panda_link8`` has
+  no geometry), rigid with the hand. Its cable housing bulges towards +y (the left finger), so
+  the box is not centred on the approach axis. ``panda_link6`` and the links before it turn
+  about the approach axis with joint 7 and are not part of the hand model.
+
+Neither the palm nor the wrist is symmetric under the finger swap ``diag(1, -1, -1)``: a grasp
+and its finger-swapped twin are different hand poses for this model.
 
 A grasp collides when more than ``max_points_in_collision`` points fall inside a box or any box
-corner dips below the table plane. Points inside the closing region (between the fingers) are
-counted separately: fewer than ``min_points_between_fingers`` means an empty grasp.
+corner dips below the table plane. Points inside the closing region
+(:meth:`HandGeometry.closing_region`: the slab between the fingers, ``x`` over the finger length,
+``|z| <= finger_height / 2``, strictly inside ``|y| < w/2``) are counted separately: fewer than
+``min_points_between_fingers`` means an empty grasp.
 """
 
 from __future__ import annotations
@@ -20,8 +46,11 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = [
+    "HAND_BOX_NAMES",
+    "HAND_BOX_SIDES",
     "MAX_OPENING_M",
     "PAD_HALF_LENGTH_M",
+    "PAD_CENTRE_M",
     "BackoffResult",
     "CollisionResult",
     "HandGeometry",
@@ -29,55 +58,139 @@ __all__ = [
     "deepest_free_backoff",
 ]
 
-#: Widest finger opening of the Franka Hand [m] (the distance between the two pads).
+#: Widest finger opening of the Franka Hand [m] (the distance between the two pads; the finger
+#: joints travel 0 to 0.04 m each).
 MAX_OPENING_M = 0.08
-#: Half the length of the Panda's rubber finger pads along the approach [m] (URDF: 18.5 mm
-#: pads): the pad centre (the TCP) lies this far behind the fingertips.
+#: Half the length of the Panda's rubber finger pads along the approach [m] (URDF pad box:
+#: 18.5 mm long): the pad centre lies this far behind the fingertips. The GraspNet conversions
+#: (:mod:`zerograsp_env.grasp`) take the TCP as the pad centre, i.e. the fingertips at
+#: ``TCP + PAD_HALF_LENGTH_M * approach``; the simulated pads sit :data:`PAD_CENTRE_M` further.
 PAD_HALF_LENGTH_M = 0.00925
+#: Approach coordinate of the pad centre in the gripper frame [m]. The URDF puts the pad centre
+#: 0.25 mm ahead of ``panda_hand_tcp`` (pad centre at 0.0584 + 0.04525 = 0.10365 m on the hand's
+#: z axis, TCP at 0.1034 m), so the simulated fingertips reach
+#: ``PAD_CENTRE_M + PAD_HALF_LENGTH_M`` = 9.5 mm beyond the TCP.
+PAD_CENTRE_M = 0.00025
+#: Names of the boxes of :meth:`HandGeometry.boxes`, in its order (L = the left finger, +y).
+HAND_BOX_NAMES = ("pad L", "pad R", "finger body L", "finger body R", "palm", "wrist")
+#: Per box of :meth:`HandGeometry.boxes`, the side whose finger carries it: ``+1`` (left finger:
+#: moves by ``+w/2`` along y with the opening ``w``), ``-1`` (right finger: ``-w/2``) or ``0``
+#: (rigid with the hand). Each right-finger box is the mirror image (``y -> -y``) of the
+#: left-finger box before it.
+HAND_BOX_SIDES = (1, -1, 1, -1, 0, 0)
 
 
 @dataclass(frozen=True)
 class HandGeometry:
-    """Box approximation of the Franka Hand [m] (from the example-robot-data URDF).
+    """Box model of the simulated Franka Hand [m], in the gripper frame at the TCP.
+
+    The defaults are the measured bounding boxes of the MuJoCo collision geometry (see the
+    module docstring); a different hand (or a test's "ghost" hand) overrides them.
 
     Attributes:
-        pad_half_length_m: Pads reach this far beyond the TCP along the approach.
-        finger_length_m: Finger length from its base (palm face) to its tip.
-        finger_thickness_m: Finger thickness along the closing direction.
-        finger_height_m: Finger size along the gripper z axis.
-        palm_depth_m: Palm size along the approach (finger base to flange).
-        palm_width_m: Palm size along the closing direction.
-        palm_height_m: Palm size along the gripper z axis.
-        wrist_length_m: Length of the approach slab behind the palm.
-        wrist_half_width_m: Half size of the approach slab across the approach.
+        pad_half_length_m: Half the pad length along the approach (9.25 mm).
+        pad_centre_m: Approach coordinate of the pad centre (0.25 mm: the URDF's pads sit that
+            far ahead of the TCP); the fingertips are at :attr:`fingertip_m` =
+            ``pad_centre_m + pad_half_length_m`` (9.5 mm).
+        pad_height_m: Pad box size along the gripper z axis, centred (17.5 mm; the contact
+            surface).
+        pad_thickness_m: Pad box size along the closing direction, from the pad face at
+            ``|y| = w/2`` outwards (15.2 mm).
+        finger_length_m: Finger length along the approach, fingertip to the bottom of the
+            carriage sledge (54.2 mm; the finger base, the finger body box's back face, is at
+            :attr:`finger_base_m`): the pad and finger body boxes together span it, and so does
+            the closing region.
+        finger_thickness_m: Finger size along the closing direction, pad face to the outer face
+            of the screw mount (26 mm): the finger body box's outer face lies at
+            ``|y| = w/2 + finger_thickness_m``. The pad box is only ``pad_thickness_m`` thick.
+        finger_height_m: Finger body box size along the gripper z axis, centred (22 mm: the
+            screw mount and sledge; the pad is ``pad_height_m``), and the height of the closing
+            region.
+        finger_body_front_m: Approach coordinate of the finger body box's front face (-4.7 mm:
+            the front end of the diagonal bar; ahead of it the finger is the pad alone).
+        finger_body_inset_m: Distance of the finger body box's inner face from the pad face,
+            outwards (2.4 mm: the carriage sledge's inner face), i.e. that face lies at
+            ``|y| = w/2 + finger_body_inset_m``.
+        palm_front_m: Approach coordinate of the palm box's front face (-37.4 mm: 7.3 mm ahead
+            of the finger base).
+        palm_depth_m: Palm box size along the approach (92 mm, reaching 26 mm behind the
+            flange, around the wrist).
+        palm_width_m: Palm box size along the closing direction (204.5 mm).
+        palm_centre_y_m: Closing coordinate of the palm box's centre (-1.75 mm).
+        palm_height_m: Palm box size along the gripper z axis, centred (63.4 mm).
+        wrist_front_m: Approach coordinate of the wrist box's front face (the flange, -103.5 mm).
+        wrist_length_m: Wrist box size along the approach (55 mm).
+        wrist_half_width_m: Half the wrist box size along the closing direction (70.95 mm).
+        wrist_centre_y_m: Closing coordinate of the wrist box's centre (+17.05 mm: the cable
+            housing of link 7 bulges towards the left finger).
+        wrist_half_height_m: Half the wrist box size along the gripper z axis, centred (43.9 mm).
     """
 
     pad_half_length_m: float = PAD_HALF_LENGTH_M
-    finger_length_m: float = 0.054
-    finger_thickness_m: float = 0.012
-    finger_height_m: float = 0.02
-    palm_depth_m: float = 0.058
-    palm_width_m: float = 0.21
-    palm_height_m: float = 0.065
-    wrist_length_m: float = 0.12
-    wrist_half_width_m: float = 0.045
+    pad_centre_m: float = PAD_CENTRE_M
+    pad_height_m: float = 0.0175
+    pad_thickness_m: float = 0.0152
+    finger_length_m: float = 0.0542
+    finger_thickness_m: float = 0.026
+    finger_height_m: float = 0.022
+    finger_body_front_m: float = -0.0047
+    finger_body_inset_m: float = 0.0024
+    palm_front_m: float = -0.0374
+    palm_depth_m: float = 0.092
+    palm_width_m: float = 0.2045
+    palm_centre_y_m: float = -0.00175
+    palm_height_m: float = 0.0634
+    wrist_front_m: float = -0.1035
+    wrist_length_m: float = 0.055
+    wrist_half_width_m: float = 0.07095
+    wrist_centre_y_m: float = 0.01705
+    wrist_half_height_m: float = 0.0439
+
+    @property
+    def fingertip_m(self) -> float:
+        """Approach coordinate of the fingertips (the pads' front faces) [m]."""
+        return self.pad_centre_m + self.pad_half_length_m
+
+    @property
+    def finger_base_m(self) -> float:
+        """Approach coordinate of the finger's back end (the finger body box's back face) [m]."""
+        return self.fingertip_m - self.finger_length_m
 
     def boxes(self, width_m: float) -> np.ndarray:
-        """(4, 2, 3) [min, max] corners of finger L, finger R, palm, wrist in the gripper frame."""
-        tip = self.pad_half_length_m
-        base = tip - self.finger_length_m
-        h = self.finger_height_m / 2
+        """(6, 2, 3) [min, max] corners of the hand's boxes in the gripper frame at opening ``width_m``.
+
+        In the order of :data:`HAND_BOX_NAMES`: pad L (+y), pad R, finger body L, finger body R,
+        palm, wrist; :data:`HAND_BOX_SIDES` says which finger carries each box.
+        """
         w = width_m / 2
-        t = self.finger_thickness_m
-        palm_back = base - self.palm_depth_m
+        pad_x = (self.pad_centre_m - self.pad_half_length_m, self.fingertip_m)
+        pad_y = (w, w + self.pad_thickness_m)
+        pad_z = self.pad_height_m / 2
+        body_x = (self.finger_base_m, self.finger_body_front_m)
+        body_y = (w + self.finger_body_inset_m, w + self.finger_thickness_m)
+        body_z = self.finger_height_m / 2
+        py, pw, ph = self.palm_centre_y_m, self.palm_width_m / 2, self.palm_height_m / 2
+        wy, ww, wh = self.wrist_centre_y_m, self.wrist_half_width_m, self.wrist_half_height_m
         return np.array(
             [
-                [[base, w, -h], [tip, w + t, h]],
-                [[base, -w - t, -h], [tip, -w, h]],
-                [[palm_back, -self.palm_width_m / 2, -self.palm_height_m / 2], [base, self.palm_width_m / 2, self.palm_height_m / 2]],
-                [[palm_back - self.wrist_length_m, -self.wrist_half_width_m, -self.wrist_half_width_m], [palm_back, self.wrist_half_width_m, self.wrist_half_width_m]],
+                [[pad_x[0], pad_y[0], -pad_z], [pad_x[1], pad_y[1], pad_z]],
+                [[pad_x[0], -pad_y[1], -pad_z], [pad_x[1], -pad_y[0], pad_z]],
+                [[body_x[0], body_y[0], -body_z], [body_x[1], body_y[1], body_z]],
+                [[body_x[0], -body_y[1], -body_z], [body_x[1], -body_y[0], body_z]],
+                [[self.palm_front_m - self.palm_depth_m, py - pw, -ph], [self.palm_front_m, py + pw, ph]],
+                [[self.wrist_front_m - self.wrist_length_m, wy - ww, -wh], [self.wrist_front_m, wy + ww, wh]],
             ]
         )
+
+    def closing_region(self, width_m: float) -> np.ndarray:
+        """(2, 3) [min, max] corners of the closing region at opening ``width_m``.
+
+        The slab between the fingers: ``x`` over the finger length (:attr:`finger_base_m` to
+        :attr:`fingertip_m`), ``|z| <= finger_height_m / 2``, ``|y| <= w/2``; a point lies in
+        the region only strictly inside ``|y| < w/2`` (not on the pad faces).
+        """
+        w, h = width_m / 2, self.finger_height_m / 2
+        return np.array([[self.finger_base_m, -w, -h], [self.fingertip_m, w, h]])
 
 
 @dataclass(frozen=True)
@@ -85,7 +198,7 @@ class CollisionResult:
     """Per-grasp outcome, each of shape (G,).
 
     Attributes:
-        collides: A hand box holds too many points or dips below the table.
+        collides: The hand boxes hold too many points or one dips below the table.
         points_in_collision: Points inside the hand boxes.
         points_between_fingers: Points in the closing region.
         empty: Fewer points between the fingers than the minimum.
@@ -137,7 +250,7 @@ def check_grasps(
     if len(pts):
         n_coll, n_between = _count_points_in_hand(P, R, W, pts, hand)
     if table_height_m is not None:
-        corners = _box_corners(_hand_boxes(hand, W))  # (G, 32, 3) in the gripper frame
+        corners = _box_corners(_hand_boxes(hand, W))  # (G, 8 B, 3) in the gripper frame
         z = np.einsum("gk,gck->gc", R[:, 2, :], corners) + P[:, None, 2]
         below = np.min(z, axis=1) < table_height_m + table_clearance_m
     collides = (n_coll > max_points_in_collision) | below
@@ -211,16 +324,26 @@ def _count_points_in_hand(
 
     Dense and vectorised: every point is moved into every grasp frame (torch, float32, in
     chunks of at most ``max_pairs`` grasp-point pairs), then tested against the boxes of
-    :meth:`HandGeometry.boxes` with the same inclusive bounds; the closing region is the finger
-    box moved between the fingers, strictly inside ``|y| < w / 2``.
+    :meth:`HandGeometry.boxes` with the same inclusive bounds (each right-finger box is the
+    mirror image of a left-finger box across the approach axis, so one test on ``|y|`` covers
+    both; palm and wrist need not be centred); the closing region is
+    :meth:`HandGeometry.closing_region`, strictly inside ``|y| < w / 2``.
 
     Returns:
         ``(points_in_collision, points_between_fingers)``, each (G,) int64.
     """
     import torch
 
-    (finger_lo, finger_hi), _, (palm_lo, palm_hi), (wrist_lo, wrist_hi) = hand.boxes(0.0)
-    base, tip, h, t = finger_lo[0], finger_hi[0], finger_hi[2], finger_hi[1]  # left finger at zero opening
+    boxes = hand.boxes(0.0)
+    sides = np.asarray(HAND_BOX_SIDES)
+    if len(boxes) != len(sides):
+        raise ValueError(f"hand.boxes: expected {len(sides)} boxes, found {len(boxes)}")
+    left, right, rigid = boxes[sides > 0], boxes[sides < 0], boxes[sides == 0]
+    mirror = left.copy()
+    mirror[:, :, 1] = -left[:, ::-1, 1]  # y -> -y swaps the min and max faces
+    if not np.array_equal(right, mirror):
+        raise ValueError("hand.boxes: the right-finger boxes are not the mirror images of the left ones")
+    (base, _, h_lo), (tip, _, h) = hand.closing_region(0.0)
     pts_t = torch.from_numpy(np.ascontiguousarray(pts, dtype=np.float32))
     n_coll = np.zeros(len(P), dtype=np.int64)
     n_between = np.zeros(len(P), dtype=np.int64)
@@ -231,30 +354,40 @@ def _count_points_in_hand(
             Pg = torch.from_numpy(np.ascontiguousarray(P[s : s + chunk], dtype=np.float32))
             half_w = torch.from_numpy(np.ascontiguousarray(W[s : s + chunk] / 2, dtype=np.float32))[:, None]
             q = torch.einsum("nk,gkj->gnj", pts_t, Rg) - torch.einsum("gk,gkj->gj", Pg, Rg)[:, None]
-            qx, ay, az = q[..., 0], q[..., 1].abs(), q[..., 2].abs()
-            finger_slab = (qx >= base) & (qx <= tip) & (az <= h)
-            fingers = finger_slab & (ay >= half_w) & (ay <= half_w + t)
-            palm = (qx >= palm_lo[0]) & (qx <= palm_hi[0]) & (ay <= palm_hi[1]) & (az <= palm_hi[2])
-            wrist = (qx >= wrist_lo[0]) & (qx <= wrist_hi[0]) & (ay <= wrist_hi[1]) & (az <= wrist_hi[2])
-            n_coll[s : s + chunk] = (fingers | palm | wrist).sum(dim=1).numpy()
-            n_between[s : s + chunk] = (finger_slab & (ay < half_w)).sum(dim=1).numpy()
+            qx, qz, ay = q[..., 0], q[..., 2], q[..., 1].abs()
+            inside = torch.zeros(qx.shape, dtype=torch.bool)
+            for (x0, y0, z0), (x1, y1, z1) in left.tolist():  # each with its mirror image
+                across = (qx >= x0) & (qx <= x1) & (qz >= z0) & (qz <= z1)
+                inside |= across & (ay >= half_w + y0) & (ay <= half_w + y1)
+            for box in rigid:
+                inside |= _in_box(q, box)
+            n_coll[s : s + chunk] = inside.sum(dim=1).numpy()
+            slab = (qx >= base) & (qx <= tip) & (qz >= h_lo) & (qz <= h)
+            n_between[s : s + chunk] = (slab & (ay < half_w)).sum(dim=1).numpy()
     return n_coll, n_between
 
 
-def _hand_boxes(hand: HandGeometry, widths_m: np.ndarray) -> np.ndarray:
-    """(G, 4, 2, 3) :meth:`HandGeometry.boxes` for every opening, without a loop over grasps.
+def _in_box(q, box: np.ndarray):
+    """Points ``q`` (..., 3) (torch) inside the inclusive box ``[min, max]`` (2, 3)."""
+    (x0, y0, z0), (x1, y1, z1) = (map(float, c) for c in box)
+    x, y, z = q[..., 0], q[..., 1], q[..., 2]
+    return (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1) & (z >= z0) & (z <= z1)
 
-    Only the two finger boxes depend on the opening: they move out by half of it along y.
+
+def _hand_boxes(hand: HandGeometry, widths_m: np.ndarray) -> np.ndarray:
+    """(G, B, 2, 3) :meth:`HandGeometry.boxes` for every opening, without a loop over grasps.
+
+    Only the finger boxes depend on the opening: each moves out by half of it along y, on the
+    side of :data:`HAND_BOX_SIDES`.
     """
     boxes = np.repeat(hand.boxes(0.0)[None], len(widths_m), axis=0)
-    half = np.asarray(widths_m, dtype=float)[:, None] / 2
-    boxes[:, 0, :, 1] += half
-    boxes[:, 1, :, 1] -= half
+    half = np.asarray(widths_m, dtype=float) / 2
+    boxes[..., 1] += np.asarray(HAND_BOX_SIDES, dtype=float)[None, :, None] * half[:, None, None]
     return boxes
 
 
 def _box_corners(boxes: np.ndarray) -> np.ndarray:
-    """(G, 4, 2, 3) box bounds -> (G, 32, 3) corners."""
+    """(G, B, 2, 3) box bounds -> (G, 8 B, 3) corners."""
     sel = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])  # (8, 3)
     x = boxes[:, :, sel[:, 0], 0]
     y = boxes[:, :, sel[:, 1], 1]

@@ -2,23 +2,24 @@
 
 Mirrors :class:`zerograsp_env.executor.GraspExecutor`: IK of the pre-grasp pose seeded with the
 current joint configuration and of the hover pose above it, then the straight approach line to
-the grasp and the vertical lift, for either of the two 180-degree-symmetric hand orientations (the fingers swapped). Policies use
-it to pick the best grasp that the robot can actually reach; it reads only the robot's own
-configuration (``robot_qpos``) and the executor's motion parameters, never simulator state.
+the grasp and the vertical lift, for either of the two 180-degree-symmetric hand orientations
+(the fingers swapped). Policies use it to pick the best grasp that the robot can actually reach
+(:meth:`ReachabilityChecker.first_reachable`); it reads only the robot's own configuration
+(``robot_qpos``) and the executor's motion parameters, never simulator state.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from zerograsp_env.executor import ExecutionConfig
-from zerograsp_env.grasp import Grasp
-from zerograsp_env.ik import IKConfig, PandaIK
-from zerograsp_env.trajectory import CartesianPathError, plan_cartesian_line
+from .executor import ExecutionConfig
+from .grasp import FINGER_SWAP, Grasp
+from .ik import IKConfig, PandaIK
+from .trajectory import CartesianPathError, plan_cartesian_line
 
-from .grasp import FINGER_SWAP
 
 __all__ = ["ReachabilityChecker"]
 
@@ -39,7 +40,8 @@ class ReachabilityChecker:
     def __post_init__(self) -> None:
         self.ik = PandaIK(IKConfig(num_seeds=0))
 
-    def reachable(self, grasp: Grasp, q_now_rad: np.ndarray, full: bool = True) -> Grasp | None:
+    def reachable(self, grasp: Grasp, q_now_rad: np.ndarray, full: bool = True,
+                  twin_free: Callable[[Grasp], bool] | None = None) -> Grasp | None:
         """The grasp (or its finger-swapped twin) if the executor can plan it, else None.
 
         Args:
@@ -47,12 +49,19 @@ class ReachabilityChecker:
             q_now_rad: (7,) current arm joint angles [rad] (the IK seed).
             full: Plan the approach and lift lines in full with the executor's planner; else
                 only solve IK locally at the middle and end poses of both lines (faster).
+            twin_free: Collision test of the finger-swapped twin (``R @ FINGER_SWAP``). The
+                hand model is not symmetric under the swap (the wrist's cable housing bulges
+                towards one finger, :mod:`zerograsp_env.hand`), so a twin the caller has not
+                collision-checked is only used when ``twin_free(twin)`` is True; None allows
+                it unchecked.
         """
         ex = self.execution
         q_now = np.asarray(q_now_rad, dtype=float).reshape(-1)[:7]
         twin = Grasp(grasp.position_world_m, grasp.rotation_world @ FINGER_SWAP, grasp.width_m, grasp.score)
         options = []
         for h in (grasp, twin):
+            if h is twin and twin_free is not None and not twin_free(twin):
+                continue
             T = h.tcp_pose_matrix()
             T_pre = ex.pregrasp_pose(h)
             pre = self.ik.solve(T_pre, q_seed_rad=q_now, num_seeds=0)
@@ -85,3 +94,36 @@ class ReachabilityChecker:
             if ok:
                 return h
         return None
+
+    def first_reachable(
+        self,
+        grasps: Sequence[Grasp],
+        q_now_rad: np.ndarray,
+        max_checks: int | None = None,
+        max_full_checks: int | None = None,
+        twin_free: Callable[[Grasp], bool] | None = None,
+    ) -> tuple[int | None, Grasp | None, list[Grasp]]:
+        """The first grasp of a best-first list that the executor can plan.
+
+        Args:
+            grasps: Candidates, best first (world frame, TCP convention).
+            q_now_rad: (7,) (or (9,), fingers ignored) current joint angles [rad].
+            max_checks: Try at most this many (None: all).
+            max_full_checks: The first this many tried get full line plans (``full=True`` of
+                :meth:`reachable`), later ones only the faster spot checks (None: all full).
+            twin_free: Collision test of finger-swapped twins, see :meth:`reachable`.
+
+        Returns:
+            ``(index, grasp, unreachable)``: the index of the first reachable candidate and the
+            grasp to execute (it or its finger-swapped twin), or ``(None, None, ...)``; and the
+            candidates found unreachable before it, in order.
+        """
+        limit = len(grasps) if max_checks is None else max_checks
+        full_limit = limit if max_full_checks is None else max_full_checks
+        unreachable: list[Grasp] = []
+        for i, g in enumerate(grasps[:limit]):
+            ok = self.reachable(g, q_now_rad, full=i < full_limit, twin_free=twin_free)
+            if ok is not None:
+                return i, ok, unreachable
+            unreachable.append(g)
+        return None, None, unreachable

@@ -35,161 +35,36 @@ bodies absent from the new scene are cleared. Clearing ``world/bodies`` as a who
 option: a temporal ``Clear`` shadows every static component below it (static data has the
 smallest index in Rerun's latest-at queries), so the static robot would vanish; and static
 data shadows temporal data of the same component, so the per-scene geometry cannot be static.
+
+This module holds the recorder (the file, its timelines, the scene meshes and body poses);
+:mod:`zerograsp_env.recording_attempt` logs an attempt's observation and policy output, and
+:mod:`zerograsp_env.drawing` turns geoms and grasps into meshes and polylines.
 """
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 
 import mujoco
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
-import trimesh
 
-from zerograsp_env.policies import PolicyOutput
-from zerograsp_env.hand import HandGeometry
+from .drawing import PALETTE, geom_rgba, geom_signature, geom_trimesh, gripper_line_strips, quat_xyzw
+from .policies import PolicyOutput
+from .recording_attempt import MAX_GRASPS, MAX_POINTS, log_camera, log_grasps, log_points, log_policy_state
 
-from .camera import depth_to_points_world, project_points
-from .grasp import Grasp
-
+# gripper_line_strips, MAX_POINTS and MAX_GRASPS are re-exported (their old home).
 __all__ = ["TrialRecorder", "gripper_line_strips", "VISUAL_GROUPS", "MAX_POINTS", "MAX_GRASPS"]
 
 #: Geom groups drawn (MuJoCo's viewer default: 0-2; the cell's collision geoms are group 3).
 VISUAL_GROUPS = (0, 1, 2)
-#: Point clouds are subsampled to at most this many points.
-MAX_POINTS = 30_000
-#: At most this many candidate (and rejected) grasps are drawn per attempt.
-MAX_GRASPS = 50
 #: Bodies farther than this from the origin are parked (removed objects) and hidden [m].
 PARKED_DISTANCE_M = 10.0
 
 _T_SIM = "sim_time"
 _T_ATTEMPT = "attempt"
 _SCENE_GAP_S = 1.0  # sim_time gap inserted between two scenes
-_CHOSEN_RGB = (40, 220, 60)
-_REJECTED_RGB = (150, 150, 150)
-_PALETTE = np.array(
-    [
-        (230, 25, 75), (60, 180, 75), (255, 225, 25), (0, 130, 200), (245, 130, 48), (145, 30, 180),
-        (70, 240, 240), (240, 50, 230), (210, 245, 60), (250, 190, 190), (0, 128, 128), (170, 110, 40),
-    ],
-    dtype=np.uint8,
-)
-
-
-# ---------------------------------------------------------------------------- grasp glyphs
-def gripper_line_strips(grasp: Grasp, hand: HandGeometry = HandGeometry()) -> list[np.ndarray]:
-    """World-frame polylines of a GraspNet-style gripper glyph for ``grasp``.
-
-    In the gripper frame (x approach, y closing, origin at the TCP), with ``w = grasp.width_m``,
-    ``tip = hand.pad_half_length_m`` and ``base = tip - hand.finger_length_m``:
-
-    0. finger +y: ``(base, +w/2, 0) -> (tip, +w/2, 0)`` (the Panda's left finger),
-    1. finger -y: ``(base, -w/2, 0) -> (tip, -w/2, 0)``,
-    2. palm bar: ``(base, -w/2, 0) -> (base, +w/2, 0)``,
-    3. approach stem: ``(base, 0, 0) -> (base - hand.palm_depth_m, 0, 0)``.
-
-    The fingers are drawn on their inner faces, so the glyph's opening equals the width.
-
-    Returns:
-        Four (2, 3) float64 arrays, world frame [m].
-    """
-    tip = hand.pad_half_length_m
-    base = tip - hand.finger_length_m
-    w = float(grasp.width_m) / 2
-    stem = base - hand.palm_depth_m
-    local = [
-        np.array([[base, w, 0.0], [tip, w, 0.0]]),
-        np.array([[base, -w, 0.0], [tip, -w, 0.0]]),
-        np.array([[base, -w, 0.0], [base, w, 0.0]]),
-        np.array([[base, 0.0, 0.0], [stem, 0.0, 0.0]]),
-    ]
-    R = np.asarray(grasp.rotation_world, dtype=float)
-    p = np.asarray(grasp.position_world_m, dtype=float)
-    return [pts @ R.T + p for pts in local]
-
-
-def _score_colors(scores: np.ndarray) -> np.ndarray:
-    """(G, 3) uint8 colours from blue (lowest score) to red (highest)."""
-    s = np.asarray(scores, dtype=float)
-    finite = np.isfinite(s)
-    if not finite.any():
-        t = np.full(len(s), 0.5)
-    else:
-        lo, hi = float(s[finite].min()), float(s[finite].max())
-        t = np.where(finite, (s - lo) / (hi - lo), 0.0) if hi > lo else np.ones(len(s))
-    t = np.clip(t, 0.0, 1.0)
-    return np.stack([255 * t, 40 * np.ones_like(t), 255 * (1 - t)], axis=1).astype(np.uint8)
-
-
-# ---------------------------------------------------------------------------- mesh helpers
-def _quat_xyzw(quat_wxyz: np.ndarray) -> list[float]:
-    w, x, y, z = (float(v) for v in quat_wxyz)
-    return [x, y, z, w]
-
-
-def _mat_to_quat_xyzw(R: np.ndarray) -> list[float]:
-    q = np.zeros(4)
-    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R, dtype=np.float64).reshape(9))
-    return _quat_xyzw(q)
-
-
-def _geom_rgba(model: mujoco.MjModel, g: int) -> np.ndarray:
-    mat = int(model.geom_matid[g])
-    rgba = model.mat_rgba[mat] if mat >= 0 else model.geom_rgba[g]
-    return np.clip(np.round(np.asarray(rgba) * 255), 0, 255).astype(np.uint8)
-
-
-def _geom_trimesh(model: mujoco.MjModel, g: int) -> trimesh.Trimesh | None:
-    """The geom's surface in its own frame, or None for types that are not drawn."""
-    t = int(model.geom_type[g])
-    size = model.geom_size[g]
-    G = mujoco.mjtGeom
-    if t == G.mjGEOM_MESH:
-        m = int(model.geom_dataid[g])
-        va, vn = model.mesh_vertadr[m], model.mesh_vertnum[m]
-        fa, fn = model.mesh_faceadr[m], model.mesh_facenum[m]
-        # process=True welds the vertices MuJoCo duplicated per normal (5x fewer for the Panda).
-        return trimesh.Trimesh(model.mesh_vert[va:va + vn], model.mesh_face[fa:fa + fn], process=True)
-    if t == G.mjGEOM_BOX:
-        return trimesh.creation.box(extents=2 * size)
-    if t == G.mjGEOM_SPHERE:
-        return trimesh.creation.icosphere(subdivisions=2, radius=size[0])
-    if t == G.mjGEOM_ELLIPSOID:
-        s = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
-        s.apply_scale(size)
-        return s
-    if t == G.mjGEOM_CAPSULE:
-        return trimesh.creation.capsule(height=2 * size[1], radius=size[0], count=[16, 16])
-    if t == G.mjGEOM_CYLINDER:
-        return trimesh.creation.cylinder(radius=size[0], height=2 * size[1], sections=24)
-    if t == G.mjGEOM_PLANE:
-        ext = [2 * size[0] if size[0] > 0 else 4.0, 2 * size[1] if size[1] > 0 else 4.0, 1e-3]
-        box = trimesh.creation.box(extents=ext)
-        box.apply_translation([0, 0, -5e-4])
-        return box
-    return None  # hfield, sdf, ...
-
-
-def _geom_signature(model: mujoco.MjModel, g: int) -> tuple:
-    """Cheap identity of a geom's drawing (type, size, colour, local pose, mesh content)."""
-    sig = (
-        int(model.geom_type[g]),
-        tuple(np.round(model.geom_size[g], 9)),
-        tuple(_geom_rgba(model, g)),
-        tuple(np.round(model.geom_pos[g], 9)),
-        tuple(np.round(model.geom_quat[g], 9)),
-    )
-    if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH:
-        m = int(model.geom_dataid[g])
-        va, vn = model.mesh_vertadr[m], model.mesh_vertnum[m]
-        fa, fn = model.mesh_faceadr[m], model.mesh_facenum[m]
-        h = hashlib.blake2b(np.ascontiguousarray(model.mesh_vert[va:va + vn]).tobytes(), digest_size=16)
-        h.update(np.ascontiguousarray(model.mesh_face[fa:fa + fn]).tobytes())
-        sig += (h.hexdigest(),)
-    return sig
 
 
 def _body_name(model: mujoco.MjModel, b: int) -> str:
@@ -197,7 +72,6 @@ def _body_name(model: mujoco.MjModel, b: int) -> str:
     return rr.escape_entity_path_part(name)
 
 
-# ---------------------------------------------------------------------------- recorder
 class TrialRecorder:
     """Writes one .rrd per run. Uses its own ``rr.RecordingStream`` (no global state).
 
@@ -297,7 +171,7 @@ class TrialRecorder:
 
         geoms_by_body: dict[int, list[int]] = {}
         for g in range(model.ngeom):
-            if int(model.geom_group[g]) in VISUAL_GROUPS and _geom_rgba(model, g)[3] > 0:
+            if int(model.geom_group[g]) in VISUAL_GROUPS and geom_rgba(model, g)[3] > 0:
                 geoms_by_body.setdefault(int(model.geom_bodyid[g]), []).append(g)
 
         robot = set(getattr(sim, "robot_body_ids", None) or
@@ -306,7 +180,7 @@ class TrialRecorder:
         for b, geoms in geoms_by_body.items():
             path = self._body_entity(b)
             new_paths.add(path)
-            sig = tuple((g, _geom_signature(model, g)) for g in geoms)
+            sig = tuple((g, geom_signature(model, g)) for g in geoms)
             if self._drawn.get(path) == sig:
                 continue  # unchanged (the robot, usually the table and bin): keep what is drawn
             static = b in robot
@@ -330,17 +204,17 @@ class TrialRecorder:
         self.log_body_poses(sim, sim.data.qpos, float(sim.data.time))
 
     def _log_geom(self, model: mujoco.MjModel, g: int, path: str, static: bool) -> None:
-        mesh = _geom_trimesh(model, g)
+        mesh = geom_trimesh(model, g)
         if mesh is None or len(mesh.faces) == 0:
             return
         self.rec.log(
             path,
-            rr.Transform3D(translation=model.geom_pos[g], quaternion=rr.Quaternion(xyzw=_quat_xyzw(model.geom_quat[g]))),
+            rr.Transform3D(translation=model.geom_pos[g], quaternion=rr.Quaternion(xyzw=quat_xyzw(model.geom_quat[g]))),
             rr.Mesh3D(
                 vertex_positions=np.asarray(mesh.vertices, dtype=np.float32),
                 triangle_indices=np.asarray(mesh.faces, dtype=np.uint32),
                 vertex_normals=np.asarray(mesh.vertex_normals, dtype=np.float32),
-                albedo_factor=_geom_rgba(model, g),
+                albedo_factor=geom_rgba(model, g),
             ),
             static=static,
         )
@@ -348,7 +222,7 @@ class TrialRecorder:
     def _log_annotations(self) -> None:
         infos = [rr.AnnotationInfo(id=0, label="background", color=(0, 0, 0))]
         for i, name in enumerate(self._object_names):
-            infos.append(rr.AnnotationInfo(id=i + 1, label=name, color=tuple(int(c) for c in _PALETTE[i % len(_PALETTE)])))
+            infos.append(rr.AnnotationInfo(id=i + 1, label=name, color=tuple(int(c) for c in PALETTE[i % len(PALETTE)])))
         self.rec.log("world/camera/segmentation", rr.AnnotationContext(infos))
 
     # -------------------------------------------------------------------- poses
@@ -445,10 +319,10 @@ class TrialRecorder:
             t0_timeline = max(self._t_max, 0.0) if np.isfinite(self._t_max) else 0.0
         self._set_time(t0_timeline - self._t_offset, attempt=k)
 
-        self._log_camera(obs)
-        self._log_points(obs, output)
-        self._log_policy_state(output)
-        self._log_grasps(output)
+        log_camera(self.rec, obs, self.jpeg_quality)
+        log_points(self.rec, obs, output)
+        self._recon_labels = log_policy_state(self.rec, output, self._recon_labels)
+        self._rejected_reasons = log_grasps(self.rec, output, self._rejected_reasons)
 
         # Robot (and object) motion.
         if times and qposes:
@@ -469,111 +343,6 @@ class TrialRecorder:
                 level=rr.TextLogLevel.INFO if success else rr.TextLogLevel.WARN,
             ),
         )
-
-    def _log_camera(self, obs: dict) -> None:
-        K = np.asarray(obs["intrinsics"], dtype=float)
-        T = np.asarray(obs["cam_to_world"], dtype=float)
-        rgb = np.asarray(obs["rgb"])
-        H, W = rgb.shape[:2]
-        self.rec.log(
-            "world/camera",
-            rr.Transform3D(translation=T[:3, 3], quaternion=rr.Quaternion(xyzw=_mat_to_quat_xyzw(T[:3, :3]))),
-            rr.Pinhole(image_from_camera=K, resolution=[W, H], camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.1),
-        )
-        image = rr.Image(rgb)
-        self.rec.log("world/camera/rgb", image if self.jpeg_quality is None else image.compress(int(self.jpeg_quality)))
-        if "depth" in obs:
-            self.rec.log("world/camera/depth", rr.DepthImage(np.asarray(obs["depth"], dtype=np.float32), meter=1.0))
-        if "segmentation" in obs:
-            seg = np.asarray(obs["segmentation"])
-            self.rec.log("world/camera/segmentation", rr.SegmentationImage(seg.astype(np.uint16), opacity=0.5))
-
-    def _log_points(self, obs: dict, output: PolicyOutput) -> None:
-        K = np.asarray(obs["intrinsics"], dtype=float)
-        T = np.asarray(obs["cam_to_world"], dtype=float)
-        rgb = np.asarray(obs["rgb"])
-        H, W = rgb.shape[:2]
-        pts = None if output is None else output.points_world_m
-        if pts is not None and len(np.asarray(pts)):
-            pts = np.asarray(pts, dtype=float).reshape(-1, 3)
-            uv, z = project_points(pts, K, T)
-            uv = np.nan_to_num(uv, nan=-1.0, posinf=-1.0, neginf=-1.0)
-            u = np.round(uv[:, 0]).astype(np.int64)
-            v = np.round(uv[:, 1]).astype(np.int64)
-            inside = (z > 0) & (u >= 0) & (u < W) & (v >= 0) & (v < H)
-            colors = np.full((len(pts), 3), 180, dtype=np.uint8)
-            colors[inside] = rgb[v[inside], u[inside]]
-        elif "depth" in obs:
-            depth = np.asarray(obs["depth"])
-            idx = np.flatnonzero(depth > 0)
-            if len(idx) > MAX_POINTS:  # subsample the pixels before unprojecting
-                idx = idx[np.linspace(0, len(idx) - 1, MAX_POINTS).astype(np.int64)]
-            mask = np.zeros(depth.shape, dtype=bool)
-            mask.flat[idx] = True
-            pts = depth_to_points_world(depth, K, T, mask)
-            vv, uu = np.nonzero(mask)  # same pixel order as depth_to_points_world
-            colors = rgb[vv, uu]
-        else:
-            return
-        if len(pts) > MAX_POINTS:
-            idx = np.linspace(0, len(pts) - 1, MAX_POINTS).astype(np.int64)
-            pts, colors = pts[idx], colors[idx]
-        self.rec.log("world/points", rr.Points3D(pts.astype(np.float32), colors=colors, radii=0.002))
-
-    def _log_policy_state(self, output: PolicyOutput) -> None:
-        """The policy's instance masks and per-object reconstructions (cleared when absent)."""
-        masks = getattr(output, "masks", None) if output is not None else None
-        if masks is not None:
-            self.rec.log("world/camera/policy_masks", rr.SegmentationImage(np.asarray(masks).astype(np.uint16), opacity=0.5))
-        else:
-            self.rec.log("world/camera/policy_masks", rr.Clear(recursive=False))
-        recons = list(getattr(output, "reconstructions", []) or []) if output is not None else []
-        labels = set()
-        for r in recons:
-            pts = np.asarray(r.get("points_world_m", np.zeros((0, 3))), dtype=np.float32).reshape(-1, 3)
-            lab = int(r.get("label", len(labels)))
-            labels.add(lab)
-            if len(pts) > MAX_POINTS:
-                pts = pts[np.linspace(0, len(pts) - 1, MAX_POINTS).astype(np.int64)]
-            color = _PALETTE[lab % len(_PALETTE)]
-            self.rec.log(f"world/reconstruction/{lab}", rr.Points3D(pts, colors=np.tile(color, (len(pts), 1)), radii=0.0015))
-        for lab in self._recon_labels - labels:
-            self.rec.log(f"world/reconstruction/{lab}", rr.Clear(recursive=False))
-        self._recon_labels = labels
-
-    def _log_strips(self, path: str, grasps: list[Grasp], colors: np.ndarray, radius: float) -> None:
-        if not grasps:
-            self.rec.log(path, rr.Clear(recursive=False))
-            return
-        strips = np.concatenate([np.stack(gripper_line_strips(g)) for g in grasps]).astype(np.float32)  # (4G, 2, 3)
-        self.rec.log(path, rr.LineStrips3D(strips, colors=np.repeat(colors, 4, axis=0), radii=radius))
-
-    def _log_grasps(self, output: PolicyOutput) -> None:
-        cand = list(output.candidates[:MAX_GRASPS]) if output is not None else []
-        self._log_strips(
-            "world/grasps/candidates", cand, _score_colors(np.array([g.score for g in cand], dtype=float)), 0.0008
-        )
-        refined = list(getattr(output, "refined", []) or [])[:MAX_GRASPS] if output is not None else []
-        self._log_strips(
-            "world/grasps/refined", refined, _score_colors(np.array([g.score for g in refined], dtype=float)), 0.0008
-        )
-        rejected = list(output.rejected) if output is not None else []
-        by_reason: dict[str, list[Grasp]] = {}
-        for g, reason in rejected:
-            by_reason.setdefault(str(reason), []).append(g)
-        for reason in sorted(set(by_reason) | self._rejected_reasons):
-            rej = by_reason.get(reason, [])[:MAX_GRASPS]
-            self._log_strips(f"world/grasps/rejected/{reason}", rej,
-                             np.tile(_REJECTED_RGB, (len(rej), 1)).astype(np.uint8), 0.0005)
-        self._rejected_reasons |= set(by_reason)
-        chosen = [output.grasp] if output is not None and output.grasp is not None else []
-        self._log_strips("world/grasps/chosen", chosen, np.array([_CHOSEN_RGB] * len(chosen), dtype=np.uint8), 0.002)
-        if rejected:
-            counts: dict[str, int] = {}
-            for _, reason in rejected:
-                counts[str(reason)] = counts.get(str(reason), 0) + 1
-            summary = ", ".join(f"{n} {r}" for r, n in sorted(counts.items(), key=lambda kv: -kv[1]))
-            self.rec.log("log", rr.TextLog(f"rejected grasps: {summary}", level=rr.TextLogLevel.DEBUG))
 
     # -------------------------------------------------------------------- close
     def close(self) -> None:

@@ -1,8 +1,8 @@
 """Generate the synthetic grasp dataset (a small ZeroGrasp-11B): sharded, resumable.
 
-Example::
+Example (``zerograsp-generate``, or ``python -m policy.data.generate``)::
 
-    python -m policy.data.generate --out data/zg --scenes 2000 --split train --workers 2
+    zerograsp-generate --out data/zg --scenes 2000 --split train --workers 2
 
 Two phases, both parallel and resumable: (1) per-object ground truth of every object the
 requested scenes use (``objects/<id>.npz``: surface, SDF, physics-validated grasps), (2) the
@@ -16,20 +16,23 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import sys
+import json
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from zerograsp_env.cli import add_config_arguments, command, config_from_args, config_parser
+from zerograsp_env.errors import ZeroGraspError
 from zerograsp_env.parallel import BACKENDS, run_tasks
+
 from .library import LibraryConfig, ObjectLibrary
 from .object_store import ObjectStoreConfig, ensure_object_record, load_object_record
 from .scenes import SceneConfig, render_scene, scene_grasp_labels
 from .shards import Manifest, is_complete_npz, write_npz_atomic
 
-__all__ = ["GenerateConfig", "scene_plan", "generate", "main"]
+__all__ = ["GenerateCommand", "GenerateConfig", "build_parser", "scene_plan", "generate", "main"]
 
 SPLITS = ("train", "val", "test")
 
@@ -128,8 +131,6 @@ def generate(
     progress: bool = True,
 ) -> dict:
     """Generate (or complete) ``scenes`` scenes of ``split`` under ``out``; returns stats."""
-    from zerograsp_env.errors import ZeroGraspError
-
     if split not in SPLITS:
         raise ZeroGraspError(f"unknown split {split!r}; valid: {list(SPLITS)}")
     if scenes < 1:
@@ -179,51 +180,68 @@ def generate(
     }
 
 
+@dataclass(frozen=True)
+class GenerateCommand:
+    """What ``zerograsp-generate`` writes, and how it runs (any run settings give the same data).
+
+    Attributes:
+        out: Dataset directory (required).
+        scenes: Scenes of the split (required; the total, not a number to add).
+        split: Split of the object library the scenes draw from.
+        workers: Parallel worker processes (or Ray tasks at a time).
+        backend: local processes, ray (extra "distributed"), or auto (Ray if installed).
+        address: Ray cluster address (backend ray; default: a local Ray started here).
+        quiet: No progress bars.
+    """
+
+    out: str | None = None
+    scenes: int | None = None
+    split: str = "train"
+    workers: int = 1
+    backend: str = "auto"
+    address: str | None = None
+    quiet: bool = False
+
+    def __post_init__(self) -> None:
+        if not self.out or self.scenes is None:
+            raise ZeroGraspError("--out DIR and --scenes N are required")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m policy.data.generate", description=__doc__.split("\n")[0])
-    p.add_argument("--out", required=True, help="dataset directory")
-    p.add_argument("--scenes", type=int, required=True, help="scenes of the split (total, not added)")
-    p.add_argument("--split", default="train", choices=SPLITS)
-    p.add_argument("--workers", type=int, default=1)
-    p.add_argument("--backend", default="auto", choices=BACKENDS)
-    p.add_argument("--address", default=None, help="Ray cluster address (backend ray)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--views", type=int, default=2)
-    p.add_argument("--scenes-per-shard", type=int, default=8)
-    p.add_argument("--width", type=int, default=640)
-    p.add_argument("--height", type=int, default=480)
-    p.add_argument("--library-size", type=int, default=330)
-    p.add_argument("--max-validated", type=int, default=384, help="grasps per object sent to the physics test")
-    p.add_argument("--quiet", action="store_true")
+    """The ``zerograsp-generate`` parser: :class:`GenerateCommand`, and the :class:`GenerateConfig`
+    settings with a command-line form (its own, the scene's, the library's but its seed, the
+    object store's)."""
+    p = config_parser(GenerateCommand, prog="zerograsp-generate", description=__doc__.split("\n")[0],
+                      choices={"split": SPLITS, "backend": BACKENDS})
+    add_config_arguments(p, GenerateConfig)
+    add_config_arguments(p, SceneConfig, dest_prefix="scene.")
+    add_config_arguments(p, LibraryConfig, exclude=("seed",), dest_prefix="library.")
+    p.add_argument("--library-size", dest="library.num_objects", type=int, default=argparse.SUPPRESS,
+                   help=argparse.SUPPRESS)  # the old name of --num-objects
+    add_config_arguments(p, ObjectStoreConfig, dest_prefix="objects.")
     return p
 
 
-def config_from_args(args) -> GenerateConfig:
-    return GenerateConfig(
-        seed=args.seed,
-        library=LibraryConfig(num_objects=args.library_size),
-        scene=SceneConfig(views=args.views, width=args.width, height=args.height),
-        objects=ObjectStoreConfig(max_validated=args.max_validated),
-        scenes_per_shard=args.scenes_per_shard,
+def generate_config_from_args(args: argparse.Namespace) -> GenerateConfig:
+    """The :class:`GenerateConfig` of parsed ``zerograsp-generate`` options."""
+    return config_from_args(
+        GenerateConfig, args,
+        library=config_from_args(LibraryConfig, args, dest_prefix="library."),
+        scene=config_from_args(SceneConfig, args, dest_prefix="scene."),
+        objects=config_from_args(ObjectStoreConfig, args, dest_prefix="objects."),
     )
 
 
+@command
 def main(argv: list[str] | None = None) -> int:
-    import json
-
-    from zerograsp_env.errors import ZeroGraspError
-
+    """``zerograsp-generate --out DIR --scenes N [--split train] [--workers W] [--backend B]``."""
     args = build_parser().parse_args(argv)
-    try:
-        stats = generate(args.out, args.scenes, args.split, config_from_args(args), args.workers, args.backend, args.address, not args.quiet)
-    except ZeroGraspError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    run = config_from_args(GenerateCommand, args)
+    stats = generate(run.out, run.scenes, run.split, generate_config_from_args(args), run.workers, run.backend,
+                     run.address, not run.quiet)
     print(json.dumps(stats, indent=2))
     return 0
 
 
 if __name__ == "__main__":
-    import zerograsp_env  # noqa: F401  (pinocchio before coacd)
-
-    sys.exit(main())
+    raise SystemExit(main())

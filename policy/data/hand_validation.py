@@ -21,9 +21,9 @@ The model (:class:`HandValidator`, one :class:`mujoco.MjModel` per object) holds
 
 Per grasp (all in the object frame: the object rests at the origin, the grasp is applied as is):
 
-1. Reset; the hand opens to ``min(span + open_margin_m, 0.08)`` at the grasp's TCP pose. A grasp
-   whose hand already penetrates the object by more than ``max_penetration_m`` (any hand geom,
-   pads included) is rejected without simulating.
+1. Reset; the hand opens to ``min(span + open_margin_m, MAX_OPENING_M)`` at the grasp's TCP
+   pose. A grasp whose hand already penetrates the object by more than ``max_penetration_m``
+   (any hand geom, pads included) is rejected without simulating.
 2. Close (gravity off, as if the object stood on a table that vanishes after closing): the
    finger target moves in at ``close_speed_m_s`` to just inside the contacts, then squeezes at
    the force limit for ``squeeze_time_s``.

@@ -1,8 +1,8 @@
 """Measure label quality: execute stored valid grasps with the real arm in the pick cell.
 
-Example::
+Example (``zerograsp-label-quality``, or ``python -m policy.data.label_quality``)::
 
-    python -m policy.data.label_quality --data data/zg --split train --grasps 120 --seed 0
+    zerograsp-label-quality --data data/zg --split train --grasps 120 --seed 0 [--json FILE.json]
 
 For a random sample of dataset scenes, the objects are put back at their stored (settled)
 poses in the pick cell; a random stored valid grasp of a random object is executed with the
@@ -13,15 +13,41 @@ replaced by another sample. Success = the object ends in the drop bin, as in the
 
 from __future__ import annotations
 
-import argparse
 import json
-import sys
 from collections import Counter
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["measure_label_quality", "main"]
+from zerograsp_env.cache import atomic_write_bytes
+from zerograsp_env.cli import command, config_from_args, config_parser
+from zerograsp_env.errors import ZeroGraspError
+
+__all__ = ["LabelQualityConfig", "build_parser", "measure_label_quality", "main"]
+
+
+@dataclass(frozen=True)
+class LabelQualityConfig:
+    """Which stored grasps ``zerograsp-label-quality`` executes.
+
+    Attributes:
+        data: Dataset directory (required; zerograsp-generate --out).
+        split: Dataset split (train, val, test).
+        grasps: Reachable grasps to execute.
+        seed: Seed of the scene and grasp picks.
+    """
+
+    data: str | None = None
+    split: str = "train"
+    grasps: int = 120
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not self.data:
+            raise ZeroGraspError("--data DIR is required (a generated dataset)")
+        if self.grasps < 1:
+            raise ZeroGraspError(f"--grasps must be >= 1, got {self.grasps}")
 
 
 def measure_label_quality(data: str | Path, split: str, grasps: int, seed: int = 0, progress: bool = True) -> dict:
@@ -39,10 +65,10 @@ def measure_label_quality(data: str | Path, split: str, grasps: int, seed: int =
     from .library import ObjectLibrary
     from .shards import Manifest
 
+    index = SceneIndex(data, split)  # checks the folder and the split (clear errors)
     manifest = Manifest(data)
     cfg = manifest.data["config"]
     library = ObjectLibrary(_library_config(cfg))
-    index = SceneIndex(data, split)
     rng = np.random.default_rng(seed)
     executor = GraspExecutor(PandaIK())
     outcomes, unreachable, tried = Counter(), 0, 0
@@ -98,22 +124,26 @@ def _library_config(cfg: dict):
     return LibraryConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in lib.items()})
 
 
+def build_parser():
+    """The ``zerograsp-label-quality`` parser: :class:`LabelQualityConfig`, ``--json``, ``--quiet``."""
+    p = config_parser(LabelQualityConfig, prog="zerograsp-label-quality", description=__doc__.split("\n")[0],
+                      choices={"split": ("train", "val", "test")})
+    p.add_argument("--json", default=None, metavar="FILE.json", help="also write the result here")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+@command
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m policy.data.label_quality", description=__doc__.split("\n")[0])
-    p.add_argument("--data", required=True)
-    p.add_argument("--split", default="train")
-    p.add_argument("--grasps", type=int, default=120)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--json", default=None)
-    args = p.parse_args(argv)
-    res = measure_label_quality(args.data, args.split, args.grasps, args.seed)
+    """``zerograsp-label-quality --data DIR [--split train] [--grasps 120] [--json FILE.json]``."""
+    args = build_parser().parse_args(argv)
+    cfg = config_from_args(LabelQualityConfig, args)
+    res = measure_label_quality(cfg.data, cfg.split, cfg.grasps, cfg.seed, progress=not args.quiet)
     print(json.dumps(res, indent=2))
     if args.json:
-        Path(args.json).write_text(json.dumps(res, indent=2))
+        atomic_write_bytes(Path(args.json), json.dumps(res, indent=2).encode())
     return 0
 
 
 if __name__ == "__main__":
-    import zerograsp_env  # noqa: F401
-
-    sys.exit(main())
+    raise SystemExit(main())

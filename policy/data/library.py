@@ -16,34 +16,37 @@ colour), so a split folder can be the env's ``object_dir`` (``scale="keep"``: me
 ``<out>/library.json``. :func:`prepare_library` also computes every CoACD decomposition in
 parallel processes, which fills the content-hash cache the env reads.
 
-CLI::
+CLI (``zerograsp-library``, or ``python -m policy.data.library``)::
 
-    python -m policy.data.library --out DIR [--num-objects 330] [--seed 0] [--workers 2]
+    zerograsp-library --out DIR [--num-objects 330] [--seed 0] [--families box,can] [--workers 2]
+        [--no-decompose] [--preview FILE.png]
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import hashlib
+import io
 import json
-import multiprocessing
 import os
 import statistics
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import trimesh
 
+from zerograsp_env.cache import atomic_write_bytes
+from zerograsp_env.cli import add_config_arguments, command, config_from_args, config_parser
 from zerograsp_env.errors import ZeroGraspError
 from zerograsp_env.objects import ObjectAsset, ObjectLoadConfig, load_object_asset, make_object_asset
+from zerograsp_env.parallel import map_tasks
 
 from .shapes import FAMILIES, generate_shape, shape_rgba
 
-__all__ = ["SPLITS", "LibraryEntry", "LibraryConfig", "ObjectLibrary", "prepare_library"]
+__all__ = ["SPLITS", "LibraryCommand", "LibraryEntry", "LibraryConfig", "ObjectLibrary", "decompose_files",
+           "prepare_library", "main"]
 
 SPLITS: tuple[str, ...] = ("train", "val", "test")
 _STREAM_SHAPE, _STREAM_DENSITY = 0, 1  # independent random streams per object
@@ -229,8 +232,7 @@ class ObjectLibrary:
             "splits": {s: self.ids(s) for s in SPLITS},
             "objects": objects,
         }
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "library.json").write_text(json.dumps(index, indent=1))
+        atomic_write_bytes(out / "library.json", json.dumps(index, indent=1).encode())
         return paths
 
     def _rng(self, object_id: str, stream: int) -> np.random.Generator:
@@ -259,17 +261,17 @@ def _split_counts(n: int, fractions: tuple[float, float, float]) -> tuple[int, i
 
 
 def _write_obj(path: Path, mesh: trimesh.Trimesh, rgba: np.ndarray, name: str) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
     r, g, b, a = (float(c) for c in rgba)
-    path.with_suffix(".mtl").write_text(
-        f"newmtl {name}\nKa 0 0 0\nKd {r:.4f} {g:.4f} {b:.4f}\nKs 0 0 0\nd {a:.4f}\nillum 1\n"
+    atomic_write_bytes(
+        path.with_suffix(".mtl"),
+        f"newmtl {name}\nKa 0 0 0\nKd {r:.4f} {g:.4f} {b:.4f}\nKs 0 0 0\nd {a:.4f}\nillum 1\n".encode(),
     )
     lines = [f"# ZeroGrasp-Sim object library: {name}, metres, z-up", f"mtllib {path.with_suffix('.mtl').name}",
              f"o {name}"]
     lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in np.asarray(mesh.vertices)]
     lines.append(f"usemtl {name}")
     lines += [f"f {i + 1} {j + 1} {k + 1}" for i, j, k in np.asarray(mesh.faces)]
-    path.write_text("\n".join(lines) + "\n")
+    atomic_write_bytes(path, ("\n".join(lines) + "\n").encode())
     return path
 
 
@@ -278,17 +280,36 @@ def _write_obj(path: Path, mesh: trimesh.Trimesh, rgba: np.ndarray, name: str) -
 
 
 def _init_worker() -> None:
-    os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core per worker process
+    """Initializer of a decomposition worker process: one core per worker."""
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 def _decompose_one(path: str, object_id: str, load_config: ObjectLoadConfig) -> tuple[str, int, float, str | None]:
-    """Load one exported file as the env would (fills the CoACD cache): (id, hulls, s, error)."""
+    """Load one exported file as the env would (fills the CoACD cache): (id, hulls, s, error).
+
+    A module-level task for :func:`zerograsp_env.parallel.run_tasks` (with :func:`_init_worker`
+    as the initializer of worker processes), also used by the evaluation's library preparation
+    (:mod:`zerograsp_env.evaluation`).
+    """
     t0 = time.perf_counter()
     try:
         asset = load_object_asset(path, load_config, name=object_id)
     except ZeroGraspError as exc:
         return object_id, 0, time.perf_counter() - t0, str(exc)
     return object_id, len(asset.hulls_m), time.perf_counter() - t0, None
+
+
+def decompose_files(jobs: list[tuple[str, str, ObjectLoadConfig]], workers: int = 2, progress: bool = True,
+                    desc: str = "CoACD") -> list[tuple[str, int, float, str | None]]:
+    """:func:`_decompose_one` for every ``(path, object_id, load_config)`` in ``workers``
+    spawned processes (inline with ``workers <= 1``), with a progress bar.
+
+    Returns:
+        The results in the order of ``jobs``.
+    """
+    initializer = _init_worker if workers > 1 else None  # inline runs leave this process's settings alone
+    return map_tasks(_decompose_one, jobs, workers=workers, backend="local", desc=desc, progress=progress,
+                     initializer=initializer, unit="obj")
 
 
 def prepare_library(
@@ -318,8 +339,6 @@ def prepare_library(
         ``decompose_seconds_total``, ``export_seconds``, ``wall_seconds`` and ``failures``
         {id: message}.
     """
-    from tqdm import tqdm
-
     t_start = time.perf_counter()
     library = ObjectLibrary(config)
     paths = library.export(out_dir)
@@ -329,18 +348,7 @@ def prepare_library(
         (str(p), e.object_id, dataclasses.replace(base, scale="keep", density_kg_m3=library.density_kg_m3(e.object_id)))
         for p, e in zip(paths, library.entries)
     ]
-    results = []
-    with tqdm(total=len(jobs), desc="CoACD", unit="obj", disable=not progress) as bar:
-        if workers <= 1:
-            for job in jobs:
-                results.append(_decompose_one(*job))
-                bar.update()
-        else:
-            context = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker) as pool:
-                for future in as_completed([pool.submit(_decompose_one, *job) for job in jobs]):
-                    results.append(future.result())
-                    bar.update()
+    results = decompose_files(jobs, workers, progress)
     results.sort()
     family_of = {e.object_id: e.family for e in library.entries}
     hulls = {oid: n for oid, n, _, err in results if err is None}
@@ -362,7 +370,7 @@ def prepare_library(
         "wall_seconds": round(time.perf_counter() - t_start, 2),
         "failures": {oid: err for oid, _, _, err in results if err is not None},
     }
-    (Path(out_dir) / "prepare_stats.json").write_text(json.dumps(stats, indent=1))
+    atomic_write_bytes(Path(out_dir) / "prepare_stats.json", json.dumps(stats, indent=1).encode())
     return stats
 
 
@@ -399,32 +407,60 @@ def render_preview(library: ObjectLibrary, object_ids: list[str], path: str | Pa
         renderer.update_scene(data, camera="top")
         image = renderer.render()
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    Image.fromarray(image).save(path)
+    buf = io.BytesIO()
+    Image.fromarray(image).save(buf, format=Image.registered_extensions().get(path.suffix.lower(), "PNG"))
+    atomic_write_bytes(path, buf.getvalue())
     return path
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], prog="python -m policy.data.library")
-    parser.add_argument("--out", required=True, help="output folder")
-    parser.add_argument("--num-objects", type=int, default=LibraryConfig.num_objects)
-    parser.add_argument("--seed", type=int, default=LibraryConfig.seed)
-    parser.add_argument("--workers", type=int, default=2, help="CoACD worker processes")
-    parser.add_argument("--no-decompose", action="store_true", help="only export the files")
-    parser.add_argument("--preview", default=None, help="also render the first 24 objects (2 or 3 per family) to this PNG")
-    args = parser.parse_args(argv)
-    config = LibraryConfig(num_objects=args.num_objects, seed=args.seed)
-    if args.preview:
+@dataclass(frozen=True)
+class LibraryCommand:
+    """What ``zerograsp-library`` does with the library of :class:`LibraryConfig`.
+
+    Attributes:
+        out: Output folder (required): <out>/<split>/<id>.obj, library.json, prepare_stats.json.
+        workers: CoACD worker processes.
+        decompose: Compute every CoACD decomposition (fills the cache the env reads); with
+            --no-decompose only the files are exported.
+        preview: Also render the first 24 objects (2 or 3 per family) to this PNG.
+    """
+
+    out: str | None = None
+    workers: int = 2
+    decompose: bool = True
+    preview: str | None = None
+
+    def __post_init__(self) -> None:
+        if not self.out:
+            raise ZeroGraspError("--out DIR is required (the output folder)")
+        if self.workers < 1:
+            raise ZeroGraspError(f"--workers must be >= 1, got {self.workers}")
+
+
+def build_parser():
+    """The ``zerograsp-library`` parser: :class:`LibraryConfig` and :class:`LibraryCommand` options."""
+    parser = config_parser(LibraryConfig, prog="zerograsp-library", description=__doc__.split("\n\n")[0])
+    add_config_arguments(parser, LibraryCommand)
+    return parser
+
+
+@command
+def main(argv: list[str] | None = None) -> int:
+    """``zerograsp-library --out DIR [--num-objects 330] [--seed 0] [--workers 2]``."""
+    args = build_parser().parse_args(argv)
+    config = config_from_args(LibraryConfig, args)
+    run = config_from_args(LibraryCommand, args)
+    if run.preview:
         os.environ.setdefault("MUJOCO_GL", "egl")
         library = ObjectLibrary(config)
         ids = [e.object_id for e in library.entries[:24]]
         ids = sorted(ids, key=lambda oid: config.families.index(library.entry(oid).family))
-        print(f"preview: {render_preview(library, ids, args.preview)}")
-    if args.no_decompose:
-        paths = ObjectLibrary(config).export(args.out)
-        print(f"exported {len(paths)} objects to {args.out}")
-        return
-    stats = prepare_library(args.out, config, workers=args.workers)
+        print(f"preview: {render_preview(library, ids, run.preview)}")
+    if not run.decompose:
+        paths = ObjectLibrary(config).export(run.out)
+        print(f"exported {len(paths)} objects to {run.out}")
+        return 0
+    stats = prepare_library(run.out, config, workers=run.workers)
     hulls = list(stats["hulls_per_object"].values())
     print(f"objects per family: {stats['objects_per_family']}")
     print(f"objects per split:  {stats['objects_per_split']}")
@@ -437,7 +473,8 @@ def main(argv: list[str] | None = None) -> None:
     print(f"total {stats['decompose_seconds_total']:.1f} s of worker time, wall {stats['wall_seconds']:.1f} s")
     if stats["failures"]:
         print(f"FAILED ({len(stats['failures'])}): {stats['failures']}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

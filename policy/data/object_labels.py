@@ -32,14 +32,16 @@ sampling contact PAIRS first instead of a 300-view grid around every point:
    ``pad_edge_margin_m`` from either pad edge: ``margin <= d + s <= pad_length - margin``. Each
    (point, approach) keeps 1-2 of the 4 depths; a grasp whose contacts lie deeper than the
    largest depth allows (e.g. the far end of a long object) has none.
-4. Collision: the hand boxes of :class:`~policy.gripper_collision.HandGeometry` (opening =
+4. Collision: the hand boxes of :class:`~zerograsp_env.hand.HandGeometry` (opening =
    ``span + width_margin_m``) against the object's own dense surface points, no table. The test
    is fused with step 3, which already has every point in the (point, approach) frame: per box,
    the frontmost point inside the box's cross-section decides for all depths at once. It flags
-   every grasp that :func:`~policy.gripper_collision.check_grasps` (``max_points_in_collision=0``)
-   flags, plus those with points behind a box's back face (conservative; on the built-in
-   objects the kept sets are identical); about 7x faster than calling it on the ~4000
-   (point, approach, depth) grasps of a 5 cm cube with 4096 points.
+   every grasp that :func:`~zerograsp_env.hand.check_grasps` (``max_points_in_collision=0``)
+   flags, plus those with points behind a box's back face (conservative: on the built-in
+   objects the kept sets are identical but for ~1 % of the grasps of the ring, cup and
+   dumbbell, with surface points in the 2.4 mm strip between the pad plane and the finger body
+   behind a pad); about 7x faster than calling it on the ~4000 (point, approach, depth) grasps
+   of a 5 cm cube with 4096 points.
 5. Force closure: quality ``q = min(n_L . c_LR, n_R . c_LR)`` with ``c_LR = y`` the unit contact
    line from ``p`` to ``q``, ``n_L = -n_p`` (inward at ``p``) and ``n_R = n_q`` (outward at
    ``q``), so that ``q = 1`` for facing parallel faces, clipped to [0, 1];
@@ -57,10 +59,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import trimesh
 
-from zerograsp_env.hand import HandGeometry
 from zerograsp_env.errors import ZeroGraspError
 from zerograsp_env.grasp import GRASPNET_ROW_SIZE
-from zerograsp_env.hand import MAX_OPENING_M, PAD_HALF_LENGTH_M
+from zerograsp_env.hand import MAX_OPENING_M, PAD_HALF_LENGTH_M, HandGeometry
 from zerograsp_env.objects import ObjectAsset
 
 __all__ = [
@@ -217,11 +218,11 @@ class GraspSet:
         )
 
     def tcp_positions(self) -> np.ndarray:
-        """(G, 3) TCP positions [m] (centre between the pads): ``t + (depth - 0.00925) x``."""
+        """(G, 3) TCP positions [m] (centre between the pads): ``t + (depth - PAD_HALF_LENGTH_M) x``."""
         return self.centers_m + (self.depths_m - PAD_HALF_LENGTH_M)[:, None] * self.rotations[:, :, 0]
 
     def openings_m(self, width_margin_m: float = 0.01) -> np.ndarray:
-        """(G,) hand opening before closing [m]: span + margin, at most 0.08 m."""
+        """(G,) hand opening before closing [m]: span + margin, at most ``MAX_OPENING_M``."""
         return np.minimum(self.widths_m + width_margin_m, MAX_OPENING_M)
 
     def to_graspnet_rows(
@@ -383,7 +384,7 @@ def sample_grasp_candidates(
     # y, w along z, origin c): the grasp point offset s, and for every hand box j the frontmost
     # point of its footprint (the points whose (v, w) fall inside the box's cross-section).
     opening = span + config.width_margin_m
-    boxes = np.stack([hand.boxes(o) for o in opening])  # (P, 4, 2, 3) in the TCP frame
+    boxes = np.stack([hand.boxes(o) for o in opening])  # (P, B, 2, 3) in the TCP frame (B = 6)
     n_box = boxes.shape[1]
     s = np.empty((P, K))
     front = np.empty((P, n_box, K))
@@ -395,7 +396,7 @@ def sample_grasp_candidates(
         v = np.einsum("cnj,cj->cn", rel, y[i0:i1])[:, None, :]  # (c, 1, N)
         slab = (np.abs(v) < opening[i0:i1, None, None] / 2) & (np.abs(w) <= hand.finger_height_m / 2)
         s[i0:i1] = np.min(np.where(slab, u, np.inf), axis=2)
-        b = boxes[i0:i1, :, :, None, None, :]  # (c, 4, 2, 1, 1, 3)
+        b = boxes[i0:i1, :, :, None, None, :]  # (c, B, 2, 1, 1, 3)
         for j in range(n_box):
             lo, hi = b[:, j, 0], b[:, j, 1]  # (c, 1, 1, 3)
             fp = (v >= lo[..., 1]) & (v <= hi[..., 1]) & (w >= lo[..., 2]) & (w <= hi[..., 2])
@@ -407,11 +408,12 @@ def sample_grasp_candidates(
     ok = (behind_tip >= config.pad_edge_margin_m) & (behind_tip <= pad - config.pad_edge_margin_m)
     # The TCP lies at u = a = s + d - pad_half; box j spans u <= a + its front face. A footprint
     # point not beyond the front face collides (as check_grasps with max_points_in_collision=0,
-    # except that points behind a box's back face also count: conservative, and for the palm
-    # and fingers those points lie in the palm / wrist boxes anyway).
+    # except that points behind a box's back face also count: conservative; behind the finger
+    # body and the palm those points lie in the palm / wrist boxes anyway, behind a pad in the
+    # finger body box unless they are within finger_body_inset_m of the pad plane).
     a_tcp = behind_tip - hand.pad_half_length_m  # (P, K, D)
-    front_face = boxes[:, :, 1, 0]  # (P, 4)
-    hits = front[:, :, :, None] <= a_tcp[:, None] + front_face[:, :, None, None]  # (P, 4, K, D)
+    front_face = boxes[:, :, 1, 0]  # (P, B)
+    hits = front[:, :, :, None] <= a_tcp[:, None] + front_face[:, :, None, None]  # (P, B, K, D)
     ok &= ~hits.any(axis=1)
     ip, ik, idp = np.nonzero(ok)
     if len(ip) == 0:

@@ -1,19 +1,51 @@
 """Picture of generated scenes with their valid grasps drawn as gripper glyphs.
 
-Example::
+Example (``zerograsp-preview``, or ``python -m policy.data.preview``)::
 
-    python -m policy.data.preview --data DIR --split train --scenes 4 --out docs/dataset_scenes.png
+    zerograsp-preview --data DIR --split train --scenes 4 --out docs/dataset_scenes.png
 """
 
 from __future__ import annotations
 
-import argparse
-import sys
+import io
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["plot_scenes", "main"]
+from zerograsp_env.cache import atomic_write_bytes
+from zerograsp_env.cli import command, config_from_args, config_parser
+from zerograsp_env.errors import ZeroGraspError
+
+__all__ = ["PreviewConfig", "build_parser", "plot_scenes", "main"]
+
+
+@dataclass(frozen=True)
+class PreviewConfig:
+    """What ``zerograsp-preview`` draws.
+
+    Attributes:
+        data: Dataset directory (required; zerograsp-generate --out).
+        split: Dataset split (train, val, test).
+        scenes: Scenes drawn (first view each), picked at random.
+        grasps_per_scene: Valid grasps drawn per scene, picked at random.
+        seed: Seed of the picks.
+        out: Output image (PNG, or any format matplotlib writes).
+    """
+
+    data: str | None = None
+    split: str = "train"
+    scenes: int = 4
+    grasps_per_scene: int = 40
+    seed: int = 0
+    out: str = "docs/dataset_scenes.png"
+
+    def __post_init__(self) -> None:
+        if not self.data:
+            raise ZeroGraspError("--data DIR is required (a generated dataset)")
+        if self.scenes < 1 or self.grasps_per_scene < 0:
+            raise ZeroGraspError(f"--scenes must be >= 1 and --grasps-per-scene >= 0, got {self.scenes}, "
+                                 f"{self.grasps_per_scene}")
 
 
 def plot_scenes(data: str | Path, split: str, scenes: int, out: str | Path, grasps_per_scene: int = 40, seed: int = 0) -> Path:
@@ -25,7 +57,7 @@ def plot_scenes(data: str | Path, split: str, scenes: int, out: str | Path, gras
 
     from zerograsp_env.camera import project_points
     from zerograsp_env.grasp import Grasp, actions_from_graspnet_array
-    from zerograsp_env.recording import gripper_line_strips
+    from zerograsp_env.drawing import gripper_line_strips
 
     from .dataset import SceneIndex
 
@@ -62,24 +94,26 @@ def plot_scenes(data: str | Path, split: str, scenes: int, out: str | Path, gras
     fig.suptitle("Generated scenes; grasps coloured by force-closure quality (blue low, red high)", fontsize=10)
     fig.tight_layout()
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
+    buf = io.BytesIO()
+    fig.savefig(buf, format=out.suffix.lstrip(".") or "png", dpi=110)
     plt.close(fig)
+    atomic_write_bytes(out, buf.getvalue())
     return out
 
 
+def build_parser():
+    """The ``zerograsp-preview`` parser: every :class:`PreviewConfig` field."""
+    return config_parser(PreviewConfig, prog="zerograsp-preview", description=__doc__.split("\n")[0],
+                         choices={"split": ("train", "val", "test")})
+
+
+@command
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m policy.data.preview", description=__doc__.split("\n")[0])
-    p.add_argument("--data", required=True)
-    p.add_argument("--split", default="train")
-    p.add_argument("--scenes", type=int, default=4)
-    p.add_argument("--out", default="docs/dataset_scenes.png")
-    args = p.parse_args(argv)
-    print(plot_scenes(args.data, args.split, args.scenes, args.out))
+    """``zerograsp-preview --data DIR [--split train] [--scenes 4] [--out FILE.png]``."""
+    cfg = config_from_args(PreviewConfig, build_parser().parse_args(argv))
+    print(plot_scenes(cfg.data, cfg.split, cfg.scenes, cfg.out, cfg.grasps_per_scene, cfg.seed))
     return 0
 
 
 if __name__ == "__main__":
-    import zerograsp_env  # noqa: F401
-
-    sys.exit(main())
+    raise SystemExit(main())

@@ -15,30 +15,22 @@ from __future__ import annotations
 
 import io
 import json
-import os
-import tempfile
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
+from zerograsp_env.cache import atomic_write_bytes
+
 __all__ = ["write_npz_atomic", "read_npz", "is_complete_npz", "Manifest"]
 
 
 def write_npz_atomic(path: str | Path, arrays: dict[str, np.ndarray]) -> None:
-    """Write ``arrays`` as a compressed ``.npz`` at ``path`` atomically (temp file + rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez_compressed(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Write ``arrays`` as a compressed ``.npz`` at ``path`` atomically
+    (:func:`zerograsp_env.cache.atomic_write_bytes`)."""
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    atomic_write_bytes(path, buf.getvalue())
 
 
 def read_npz(path: str | Path) -> dict[str, np.ndarray]:
@@ -96,10 +88,5 @@ class Manifest:
         return dict(self.data.get("shards", {}).get(split, {}))
 
     def save(self) -> None:
-        self.root.mkdir(parents=True, exist_ok=True)
-        buf = io.StringIO()
-        json.dump(self.data, buf, indent=1, sort_keys=True)
-        fd, tmp = tempfile.mkstemp(dir=self.root, prefix="manifest.", suffix=".tmp")
-        with os.fdopen(fd, "w") as f:
-            f.write(buf.getvalue())
-        os.replace(tmp, self.path)
+        """Rewrite ``manifest.json`` atomically."""
+        atomic_write_bytes(self.path, json.dumps(self.data, indent=1, sort_keys=True).encode())

@@ -1,12 +1,22 @@
 """Evaluation, the top layer: it runs policies found by name through the registry
 (:mod:`zerograsp_env.policies`) in the env and measures them. Nothing below imports it.
 
-One module per stage:
+One module per stage (each command builds its options from its config dataclass with
+:mod:`zerograsp_env.cli`; result files are written atomically):
 
-* :mod:`.evaluate`: the closed-loop protocol (``zerograsp-evaluate``, ``python -m zerograsp_env.evaluate``);
-* :mod:`.compare`: every policy on the same scenes of library objects (``zerograsp-compare``);
-* :mod:`.grasp_ap`: GraspNet-style grasp AP on dataset scenes (``zerograsp-grasp-ap``);
-* :mod:`.graspability`: which objects a verified label grasp can pick (privileged);
-* :mod:`.reconstruction`: reconstruction metrics of the networks on dataset scenes;
-* :mod:`.benchmark`: speed figures of the cell and the policies (``zerograsp-benchmark``).
+* :mod:`.evaluate`: the closed-loop protocol, one policy over scenes (``zerograsp-evaluate``,
+  ``python -m zerograsp_env.evaluate``);
+* :mod:`.objects`: which objects the scenes are built from (library splits exported and
+  decomposed once into the cache, the built-in set, a mesh folder);
+* :mod:`.compare`: every policy on the same scenes, reusing earlier per-policy results
+  (``zerograsp-compare``);
+* :mod:`.comparison_report`: the comparison's table, Markdown, plot and JSON;
+* :mod:`.graspability`: which objects a verified label grasp can pick (privileged;
+  ``zerograsp-graspability``);
+* :mod:`.grasp_ap_metric`: GraspNet-style grasp AP of ranked grasps against true models;
+* :mod:`.grasp_ap`: that AP for registered policies on dataset scenes (``zerograsp-grasp-ap``);
+* :mod:`.reconstruction`: reconstruction metrics of the networks on dataset scenes
+  (``zerograsp-reconstruction``);
+* :mod:`.benchmark`: speed figures of the cell and the policies (``zerograsp-benchmark``);
+* :mod:`.output`: the atomic JSON / text writes of the result files.
 """

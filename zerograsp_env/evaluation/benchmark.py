@@ -1,43 +1,114 @@
-"""Speed figures of the pick cell on this machine (medians over repeats).
+"""Speed figures of the pick cell and of the policies on this machine (stage: timing; medians
+over repeats), ``zerograsp-benchmark``.
 
 Example::
 
-    python -m zerograsp_env.benchmark --json runs/benchmark.json
+    zerograsp-benchmark --json runs/benchmark.json
 
 Prints: render frames/s (RGB, depth, segmentation at 640x480), physics steps/s on a 4-object
 scene (robot holding still), wall time per grasp attempt (oracle grasps, full pick sequence),
-time per IK solve and per trajectory (joint motion and 10 cm Cartesian line).
+time per IK solve and per trajectory (joint motion and 10 cm Cartesian line), the network's
+inference time on one scene and the time of one whole ``zerograsp`` decision (with the env's
+masks and with masks from depth) with its stages. Policies are found through the registry.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 import time
-from pathlib import Path
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["run_benchmark", "main"]
+from zerograsp_env.cli import command, config_from_args, config_parser
+from zerograsp_env.errors import ZeroGraspError
+
+from .output import write_json
+
+__all__ = ["BenchmarkConfig", "attempt_figures", "decision_time", "main", "median_rate", "median_time",
+           "run_benchmark"]
 
 
-def _median_rate(fn, repeats: int, per_call: int = 1) -> float:
+@dataclass(frozen=True)
+class BenchmarkConfig:
+    """One benchmark run.
+
+    Attributes:
+        repeats: Repeats of every timed call (some figures use a quarter of them, at least 3).
+        attempts: Grasp attempts timed (oracle grasps).
+        seed: Seed of the scene and of the IK targets.
+    """
+
+    repeats: int = 20
+    attempts: int = 6
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.repeats < 1 or self.attempts < 1:
+            raise ZeroGraspError(f"repeats and attempts must be >= 1, got {self.repeats} and {self.attempts}")
+
+
+def median_time(fn: Callable[[], object], repeats: int, clock: Callable[[], float] = time.perf_counter) -> float:
+    """Median duration of ``repeats`` calls of ``fn`` [s] (``clock`` in seconds)."""
     times = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        times.append(time.perf_counter() - t0)
-    return per_call / float(np.median(times))
-
-
-def _median_time(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
+        times.append(clock() - t0)
     return float(np.median(times))
+
+
+def median_rate(fn: Callable[[], object], repeats: int, per_call: int = 1,
+                clock: Callable[[], float] = time.perf_counter) -> float:
+    """``per_call`` units (frames, steps) per second at the median duration of a call."""
+    return per_call / median_time(fn, repeats, clock)
+
+
+def decision_time(policy, obs: dict, repeats: int, clock: Callable[[], float] = time.perf_counter
+                  ) -> tuple[float, dict[str, float]]:
+    """Median wall time of one decision (``reset`` + ``act``) after one warm-up decision, and
+    the median of every stage the policy reports in ``debug["timings"]`` over the same calls."""
+    stages: dict[str, list[float]] = {}
+
+    def decide():
+        policy.reset()
+        for k, v in policy.act(obs).debug.get("timings", {}).items():
+            stages.setdefault(k, []).append(v)
+
+    decide()  # warm-up
+    stages.clear()
+    total = median_time(decide, repeats, clock)
+    return total, {k: round(float(np.median(v)), 4) for k, v in stages.items()}
+
+
+def attempt_figures(env, policy, attempts: int, seed: int = 0) -> dict:
+    """Medians over ``attempts`` grasp attempts of the policy: ``attempt_wall_s`` (the whole
+    pick sequence), ``attempt_sim_s`` (simulated time), ``attempt_planning_s`` (its planning
+    share), and ``attempts_measured``; a finished scene is reset with the next seed."""
+    from zerograsp_env.policies import is_privileged
+
+    u = env.unwrapped
+    walls, sims, plans = [], [], []
+    obs, _ = env.reset(seed=seed)
+    policy.reset(seed)
+    privileged = is_privileged(policy)
+    for _ in range(attempts):
+        out = policy.act(obs, u.privileged_objects()) if privileged else policy.act(obs)
+        if out.grasp is None:
+            break
+        obs, _, terminated, truncated, info = env.step(out.grasp.to_action())
+        walls.append(u.last_execution.wall_time_s)
+        sims.append(info["attempt"]["sim_time_s"])
+        plans.append(u.last_execution.planning_time_s)
+        if terminated or truncated:
+            obs, _ = env.reset(seed=seed + len(walls))
+    return {
+        "attempt_wall_s": float(np.median(walls)) if walls else None,
+        "attempt_sim_s": float(np.median(sims)) if sims else None,
+        "attempt_planning_s": float(np.median(plans)) if plans else None,
+        "attempts_measured": len(walls),
+    }
 
 
 def run_benchmark(repeats: int = 20, attempts: int = 6, seed: int = 0) -> dict:
@@ -45,22 +116,22 @@ def run_benchmark(repeats: int = 20, attempts: int = 6, seed: int = 0) -> dict:
     import gymnasium as gym
 
     import zerograsp_env  # noqa: F401
-    from policy.oracle import OraclePolicy
-
+    from zerograsp_env.policies import make_policy
     from zerograsp_env.robot_description import HOME_QPOS_RAD
     from zerograsp_env.trajectory import JointLimits, plan_cartesian_line, plan_joint_motion
 
+    oracle = make_policy("oracle")  # policies before the first frame (see the policy package's import order)
     env = gym.make("ZeroGraspPick-v0", num_objects=4)
     env.reset(seed=seed)
     u = env.unwrapped
     sim, renderer = u.sim, u._renderer
     out: dict = {"scene_objects": sim.num_objects}
-    out["render_rgb_fps"] = _median_rate(lambda: renderer.render_rgb(sim.data), repeats)
-    out["render_depth_fps"] = _median_rate(lambda: renderer.render_depth(sim.data), repeats)
-    out["render_segmentation_fps"] = _median_rate(lambda: renderer.render_geom_ids(sim.data), repeats)
+    out["render_rgb_fps"] = median_rate(lambda: renderer.render_rgb(sim.data), repeats)
+    out["render_depth_fps"] = median_rate(lambda: renderer.render_depth(sim.data), repeats)
+    out["render_segmentation_fps"] = median_rate(lambda: renderer.render_geom_ids(sim.data), repeats)
 
     state = sim.get_state()
-    out["physics_steps_per_s"] = _median_rate(lambda: sim.step(500), max(3, repeats // 4), per_call=500)
+    out["physics_steps_per_s"] = median_rate(lambda: sim.step(500), max(3, repeats // 4), per_call=500)
     sim.set_state(state)
 
     ik = u.ik
@@ -72,35 +143,18 @@ def run_benchmark(repeats: int = 20, attempts: int = 6, seed: int = 0) -> dict:
         q = np.clip(q, ik.lower_limits_rad + 0.05, ik.upper_limits_rad - 0.05)
         targets.append(ik.forward(q))
     it = iter(targets)
-    out["ik_solve_ms"] = 1e3 * _median_time(lambda: ik.solve(next(it), q_seed_rad=HOME_QPOS_RAD), repeats)
+    out["ik_solve_ms"] = 1e3 * median_time(lambda: ik.solve(next(it), q_seed_rad=HOME_QPOS_RAD), repeats)
     limits = JointLimits.panda()
     q_goal = np.clip(HOME_QPOS_RAD + 0.8, ik.lower_limits_rad + 0.05, ik.upper_limits_rad - 0.05)
-    out["joint_trajectory_ms"] = 1e3 * _median_time(lambda: plan_joint_motion(HOME_QPOS_RAD, q_goal, limits), repeats)
+    out["joint_trajectory_ms"] = 1e3 * median_time(lambda: plan_joint_motion(HOME_QPOS_RAD, q_goal, limits), repeats)
     T_goal = T_home.copy()
     T_goal[2, 3] -= 0.10
-    out["cartesian_line_10cm_ms"] = 1e3 * _median_time(
+    out["cartesian_line_10cm_ms"] = 1e3 * median_time(
         lambda: plan_cartesian_line(ik, HOME_QPOS_RAD, T_goal), max(3, repeats // 4)
     )
 
-    policy = OraclePolicy()
-    walls, sims, plans = [], [], []
-    obs, _ = env.reset(seed=seed)
-    first_obs = obs  # all 4 objects visible: the network is timed on this one
-    policy.reset(seed)
-    for _ in range(attempts):
-        grasp = policy.act(obs, u.privileged_objects()).grasp
-        if grasp is None:
-            break
-        obs, _, terminated, truncated, info = env.step(grasp.to_action())
-        walls.append(u.last_execution.wall_time_s)
-        sims.append(info["attempt"]["sim_time_s"])
-        plans.append(u.last_execution.planning_time_s)
-        if terminated or truncated:
-            obs, _ = env.reset(seed=seed + len(walls))
-    out["attempt_wall_s"] = float(np.median(walls)) if walls else None
-    out["attempt_sim_s"] = float(np.median(sims)) if sims else None
-    out["attempt_planning_s"] = float(np.median(plans)) if plans else None
-    out["attempts_measured"] = len(walls)
+    first_obs, _ = env.reset(seed=seed)  # all 4 objects visible: the network is timed on this one
+    out.update(attempt_figures(env, oracle, attempts, seed))
     out.update(_network_inference(first_obs, repeats=max(3, repeats // 4)))
     env.close()
     return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in out.items()}
@@ -121,7 +175,7 @@ def _network_inference(obs: dict, repeats: int) -> dict:
         return {"network_inference_s": None}
     with torch.no_grad():
         model.predict([scene])  # warm-up
-        t = _median_time(lambda: model.predict([scene]), repeats)
+        t = median_time(lambda: model.predict([scene]), repeats)
     out = {
         "network_inference_s": t,
         "network_objects": len(scene["objects"]),
@@ -129,68 +183,70 @@ def _network_inference(obs: dict, repeats: int) -> dict:
         "torch_threads": torch.get_num_threads(),
     }
     if trained:
-        out.update(_policy_time(obs, model, repeats))
+        out.update(_policy_time(obs, repeats))
     return out
 
 
-def _policy_time(obs: dict, model, repeats: int) -> dict:
+def _policy_time(obs: dict, repeats: int) -> dict:
     """Median wall time of one full ``zerograsp`` policy decision (masks, network with shape
-    samples, decoding, refinement, collision checks, NMS, IK), with the env's masks and with
-    masks from depth, and the per-stage medians of the former."""
-    import dataclasses
-
-    from policy.zerograsp import ZeroGraspConfig, ZeroGraspPolicy
+    samples, decoding, refinement, collision checks, NMS, IK), with the env's masks
+    (``zerograsp``) and with masks from depth (``zerograsp-depth-masks``), and the per-stage
+    medians of the former."""
+    from zerograsp_env.policies import make_policy
 
     out = {}
-    for key, masks in (("policy_zerograsp_s", "sim"), ("policy_zerograsp_depth_masks_s", "depth")):
-        policy = ZeroGraspPolicy(dataclasses.replace(ZeroGraspConfig(), masks=masks), model=model)
-        stages: dict[str, list[float]] = {}
-
-        def decide():
-            policy.reset()
-            for k, v in policy.act(obs).debug["timings"].items():
-                stages.setdefault(k, []).append(v)
-
-        decide()  # warm-up
-        stages.clear()
-        out[key] = _median_time(decide, repeats)
-        if masks == "sim":
-            out["policy_zerograsp_stages_s"] = {k: round(float(np.median(v)), 4) for k, v in stages.items()}
+    for key, name in (("policy_zerograsp_s", "zerograsp"), ("policy_zerograsp_depth_masks_s", "zerograsp-depth-masks")):
+        out[key], stages = decision_time(make_policy(name), obs, repeats)
+        if name == "zerograsp":
+            out["policy_zerograsp_stages_s"] = stages
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m zerograsp_env.benchmark", description=__doc__.split("\n")[0])
-    p.add_argument("--repeats", type=int, default=20)
-    p.add_argument("--attempts", type=int, default=6)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--json", default=None, metavar="FILE.json")
-    args = p.parse_args(argv)
-    res = run_benchmark(args.repeats, args.attempts, args.seed)
-    labels = {
-        "render_rgb_fps": "render RGB 640x480 [frames/s]",
-        "render_depth_fps": "render depth 640x480 [frames/s]",
-        "render_segmentation_fps": "render segmentation 640x480 [frames/s]",
-        "physics_steps_per_s": f"physics, {res['scene_objects']}-object scene [steps/s]",
-        "ik_solve_ms": "IK solve (multi-seed) [ms]",
-        "joint_trajectory_ms": "ruckig joint trajectory [ms]",
-        "cartesian_line_10cm_ms": "10 cm Cartesian line (IK per 2 ms sample) [ms]",
-        "attempt_wall_s": "grasp attempt, wall time [s]",
-        "attempt_sim_s": "grasp attempt, simulated time [s]",
-        "attempt_planning_s": "grasp attempt, planning share [s]",
-        "network_inference_s": "ZeroGrasp network, one scene [s]",
-        "policy_zerograsp_s": "zerograsp policy, one decision (sim masks) [s]",
-        "policy_zerograsp_depth_masks_s": "zerograsp policy, one decision (depth masks) [s]",
-    }
-    for key, label in labels.items():
-        print(f"{label:<52} {res.get(key)}")
+LABELS = {
+    "render_rgb_fps": "render RGB 640x480 [frames/s]",
+    "render_depth_fps": "render depth 640x480 [frames/s]",
+    "render_segmentation_fps": "render segmentation 640x480 [frames/s]",
+    "physics_steps_per_s": "physics, {scene_objects}-object scene [steps/s]",
+    "ik_solve_ms": "IK solve (multi-seed) [ms]",
+    "joint_trajectory_ms": "ruckig joint trajectory [ms]",
+    "cartesian_line_10cm_ms": "10 cm Cartesian line (IK per 2 ms sample) [ms]",
+    "attempt_wall_s": "grasp attempt, wall time [s]",
+    "attempt_sim_s": "grasp attempt, simulated time [s]",
+    "attempt_planning_s": "grasp attempt, planning share [s]",
+    "network_inference_s": "ZeroGrasp network, one scene [s]",
+    "policy_zerograsp_s": "zerograsp policy, one decision (sim masks) [s]",
+    "policy_zerograsp_depth_masks_s": "zerograsp policy, one decision (depth masks) [s]",
+}
+
+
+def format_figures(res: dict) -> str:
+    """The figures as aligned text lines (one per figure, then the network's and stages' notes)."""
+    lines = [f"{label.format(scene_objects=res.get('scene_objects')):<52} {res.get(key)}"
+             for key, label in LABELS.items()]
     if res.get("network_inference_s") is not None:
-        print(f"  ({res['network_objects']} objects, {res['network_weights']}, {res['torch_threads']} torch threads)")
+        lines.append(f"  ({res['network_objects']} objects, {res['network_weights']}, "
+                     f"{res['torch_threads']} torch threads)")
     if res.get("policy_zerograsp_stages_s"):
-        print("  stages: " + ", ".join(f"{k} {v}" for k, v in res["policy_zerograsp_stages_s"].items()))
+        lines.append("  stages: " + ", ".join(f"{k} {v}" for k, v in res["policy_zerograsp_stages_s"].items()))
+    return "\n".join(lines)
+
+
+def build_parser():
+    """The ``zerograsp-benchmark`` command line: every :class:`BenchmarkConfig` field and ``--json``."""
+    p = config_parser(BenchmarkConfig, prog="zerograsp-benchmark",
+                      description="Speed figures of the pick cell and the policies on this machine.")
+    p.add_argument("--json", default=None, metavar="FILE.json", help="write the figures as JSON")
+    return p
+
+
+@command
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    cfg = config_from_args(BenchmarkConfig, args)
+    res = run_benchmark(cfg.repeats, cfg.attempts, cfg.seed)
+    print(format_figures(res))
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(res, indent=2))
+        write_json(args.json, res)
     return 0
 
 

@@ -1,17 +1,20 @@
-"""Run the paper's robot protocol with a policy and report per-object results.
+"""The closed-loop protocol (stage: running one policy over scenes), ``zerograsp-evaluate``.
 
-Example::
+Runs the paper's robot protocol with a policy found by name through the registry
+(:mod:`zerograsp_env.policies`) and reports per-object results. Example::
 
-    python -m zerograsp_env.evaluate --policy oracle --scenes 10 --seed 0 --json runs/oracle.json
+    zerograsp-evaluate --policy oracle --scenes 10 --seed 0 --json runs/oracle.json
 
-Scene ``i`` is reset with seed ``seed + i`` and the policy is reseeded with the same number, so
-results do not depend on ``--workers`` (scenes run in separate processes).
+(also ``python -m zerograsp_env.evaluate``). Scene ``i`` is reset with seed ``seed + i`` and
+the policy is reseeded with the same number, and every scene runs with ``threads`` BLAS / torch
+threads, so results do not depend on ``--workers`` (scenes run in separate processes, through
+:func:`zerograsp_env.parallel.run_tasks`).
 """
 
 from __future__ import annotations
 
-import argparse
-import json
+import dataclasses
+import numbers
 import os
 import shutil
 import subprocess
@@ -24,27 +27,67 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["EvalConfig", "run_scene", "evaluate", "summarize", "main"]
+from zerograsp_env.cli import command, config_from_args, config_parser
+from zerograsp_env.errors import ZeroGraspError
+
+from .objects import OBJECT_SCALES
+from .output import write_json
+
+__all__ = ["EvalConfig", "build_parser", "check_run_fields", "derive_config", "evaluate", "format_table", "main",
+           "make_env", "run_scene", "scene_tasks", "summarize"]
+
+
+def check_run_fields(cfg) -> None:
+    """Validate the protocol fields a run config has (``scenes``, ``threads``, ``workers``, ...).
+
+    Called by the ``__post_init__`` of :class:`EvalConfig` and of the configs derived from it
+    (:class:`~zerograsp_env.evaluation.compare.CompareConfig`); fields a config lacks are skipped.
+
+    Raises:
+        ZeroGraspError: The first bad field, with its value.
+    """
+    for name in ("scenes", "threads", "workers", "max_attempts", "width", "height"):
+        value = getattr(cfg, name, 1)
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
+            raise ZeroGraspError(f"{name} must be an integer >= 1, got {value!r}")
+    scale = getattr(cfg, "object_scale", "keep")
+    if scale not in OBJECT_SCALES:
+        raise ZeroGraspError(f"object_scale must be one of {list(OBJECT_SCALES)}, got {scale!r}")
+    lo, hi = getattr(cfg, "objects_per_scene", (1, 1))
+    if not 1 <= lo <= hi:
+        raise ZeroGraspError(f"objects_per_scene must be (MIN, MAX) with 1 <= MIN <= MAX, got ({lo}, {hi})")
+
+
+def derive_config(cls, source, **overrides):
+    """``cls`` with every field it shares with the dataclass ``source`` copied, then ``overrides``.
+
+    The one way a run config is built from another (a field added to both is never dropped).
+    """
+    names = {f.name for f in dataclasses.fields(cls) if f.init}
+    values = {f.name: getattr(source, f.name) for f in dataclasses.fields(source) if f.name in names}
+    values.update(overrides)
+    return cls(**values)
 
 
 @dataclass(frozen=True)
 class EvalConfig:
-    """One evaluation run.
+    """One closed-loop evaluation run.
 
     Attributes:
-        policy: Policy name (see :func:`zerograsp_env.policies.policy_names`, or ``module:Class``).
+        policy: Policy name (see zerograsp_env.policies.policy_names) or module:Class.
         scenes: Number of scenes.
         seed: Seed of scene 0 (scene i uses seed + i).
-        object_dir: Folder of mesh files, or None for the built-in objects.
-        object_scale: "keep" or "normalize".
-        objects_per_scene: (min, max) objects per scene, inclusive.
+        object_dir: Folder of mesh files, or none for the built-in objects.
+        object_scale: How mesh files are scaled: keep (metric) or normalize.
+        objects_per_scene: Objects per scene, MIN-MAX inclusive.
         max_attempts: Attempts per object.
         depth_noise: Stereo-like depth noise in the observations.
         width, height: Camera image size [px].
         threads: BLAS / torch threads of the process that runs a scene. Network policies give
             slightly different floating-point results with another thread count, and a tiny
             difference can change a grasp, so results are reproducible for a given value
-            whatever ``workers`` is.
+            whatever workers is.
+        workers: Parallel scene processes (the results do not depend on it).
     """
 
     policy: str = "oracle"
@@ -58,9 +101,15 @@ class EvalConfig:
     width: int = 640
     height: int = 480
     threads: int = 1
+    workers: int = 1
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "objects_per_scene", tuple(self.objects_per_scene))
+        check_run_fields(self)
 
 
-def _make_env(cfg: EvalConfig):
+def make_env(cfg: EvalConfig):
+    """The ``ZeroGraspPick-v0`` env of a run (objects, attempts, depth noise, image size)."""
     import gymnasium as gym
 
     import zerograsp_env  # noqa: F401
@@ -92,7 +141,7 @@ def run_scene(cfg: EvalConfig, scene: int, recorder=None, env=None) -> dict:
     from zerograsp_env.policies import fallback_grasp, is_privileged, make_policy
 
     own_env = env is None
-    env = _make_env(cfg) if own_env else env
+    env = make_env(cfg) if own_env else env
     policy = make_policy(cfg.policy)
     privileged = is_privileged(policy)
     seed = cfg.seed + scene
@@ -135,10 +184,10 @@ def run_scene(cfg: EvalConfig, scene: int, recorder=None, env=None) -> dict:
     }
 
 
-def _run_scene_job(args) -> dict:
+def _run_scene_job(cfg: EvalConfig, scene: int, record_path: str | None) -> dict:
+    """One scene in a worker process (its own env; its own recording file if any)."""
     from zerograsp_env.recording import TrialRecorder
 
-    cfg, scene, record_path = args
     if record_path is None:
         return run_scene(cfg, scene)
     recorder = TrialRecorder(record_path)
@@ -148,61 +197,88 @@ def _run_scene_job(args) -> dict:
         recorder.close()
 
 
+class _SerialScenes:
+    """The scenes of a serial run in this process: one env and one recording for all of them."""
+
+    def __init__(self, record: str | None):
+        self.record, self.env, self.recorder = record, None, None
+
+    def __call__(self, cfg: EvalConfig, scene: int) -> dict:
+        if self.env is None:  # made after the thread limit is set (the pool's initializer)
+            from zerograsp_env.recording import TrialRecorder
+
+            self.env = make_env(cfg)
+            self.recorder = TrialRecorder(self.record) if self.record else None
+        return run_scene(cfg, scene, self.recorder, env=self.env)
+
+    def close(self) -> None:
+        if self.env is not None:
+            self.env.close()
+        if self.recorder is not None:
+            self.recorder.close()
+
+
 def _limit_threads(threads: int) -> None:
-    """``threads`` BLAS / torch threads in this process (also the worker initializer)."""
+    """``threads`` BLAS / torch threads in this process (the initializer of every scene process)."""
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
         os.environ[var] = str(threads)
     if "torch" in sys.modules:
         sys.modules["torch"].set_num_threads(threads)
 
 
-def evaluate(cfg: EvalConfig, workers: int = 1, record: str | None = None, progress: bool = True) -> dict:
+def scene_tasks(cfg: EvalConfig, record_dir: str | None = None) -> list[tuple]:
+    """The argument tuple of every scene's task in a parallel run: ``(cfg, i, recording file)``."""
+    return [(cfg, i, os.path.join(record_dir, f"scene_{i:04d}.rrd") if record_dir else None)
+            for i in range(cfg.scenes)]
+
+
+def evaluate(cfg: EvalConfig, workers: int | None = None, record: str | None = None, progress: bool = True) -> dict:
     """Run ``cfg.scenes`` scenes and summarise them (see :func:`summarize`).
 
-    With ``record``, a serial run writes one recording with every scene on one timeline; with
-    ``workers > 1`` each scene is recorded in its own process and the files are merged into
-    ``record`` (one recording per scene inside the file). Every scene runs with ``cfg.threads``
-    BLAS / torch threads (set in this process for a serial run, in each worker otherwise), so
-    ``workers`` does not change the results.
+    Scenes run through :func:`zerograsp_env.parallel.run_tasks`: inline with one worker (one
+    env for all scenes), else in ``workers`` spawned processes; each process (this one for a
+    serial run) first gets ``cfg.threads`` BLAS / torch threads, so ``workers`` does not change
+    the results. With ``record``, a serial run writes one recording with every scene on one
+    timeline; a parallel run records each scene in its own process and merges the files into
+    ``record`` (one recording per scene inside the file).
+
+    Args:
+        cfg: The run.
+        workers: Scene processes (default ``cfg.workers``).
+        record: Rerun recording to write (``.rrd``).
+        progress: Progress bar.
+
+    Raises:
+        ZeroGraspError: Unknown policy name, bad ``workers``.
     """
-    from tqdm import tqdm
+    from zerograsp_env.parallel import run_tasks
+    from zerograsp_env.policies import check_policy_name
 
-    from zerograsp_env.recording import TrialRecorder
-
+    workers = cfg.workers if workers is None else workers
+    if workers < 1:
+        raise ZeroGraspError(f"workers must be >= 1, got {workers}")
+    check_policy_name(cfg.policy)
     t0 = time.perf_counter()
-    parallel = workers > 1
-    tmp = tempfile.mkdtemp(prefix="zerograsp_rec_") if record and parallel else None
-    jobs = [(cfg, i, os.path.join(tmp, f"scene_{i:04d}.rrd") if tmp else None) for i in range(cfg.scenes)]
-    results: list[dict] = []
-    bar = tqdm(total=cfg.scenes, desc=f"{cfg.policy}", unit="scene", disable=not progress)
+    tmp = tempfile.mkdtemp(prefix="zerograsp_rec_") if record and workers > 1 else None
+    serial = _SerialScenes(record) if workers <= 1 else None
+    if serial is not None:
+        fn, jobs = serial, [(cfg, i) for i in range(cfg.scenes)]
+    else:
+        fn, jobs = _run_scene_job, scene_tasks(cfg, tmp)
+    results: list = [None] * cfg.scenes
     try:
-        if not parallel:
-            _limit_threads(cfg.threads)
-            env = _make_env(cfg)
-            recorder = TrialRecorder(record) if record else None
-            try:
-                for i in range(cfg.scenes):
-                    results.append(run_scene(cfg, i, recorder, env=env))
-                    bar.update()
-                    bar.set_postfix(success=_rate(results))
-            finally:
-                env.close()
-                if recorder:
-                    recorder.close()
-        else:
-            import multiprocessing as mp
-            from concurrent.futures import ProcessPoolExecutor
-
-            with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                                     initializer=_limit_threads, initargs=(cfg.threads,)) as pool:
-                for res in pool.map(_run_scene_job, jobs):
-                    results.append(res)
-                    bar.update()
-                    bar.set_postfix(success=_rate(results))
+        for i, res in run_tasks(fn, jobs, workers=workers, desc=cfg.policy, progress=progress,
+                                initializer=_limit_threads, initargs=(cfg.threads,), unit="scene",
+                                postfix=_postfix):
+            results[i] = res
+        if serial is not None:
+            serial.close()  # flushes the recording
+            serial = None
         if tmp:
             _merge_recordings([j[2] for j in jobs], record)
     finally:
-        bar.close()
+        if serial is not None:
+            serial.close()
         if tmp:
             shutil.rmtree(tmp, ignore_errors=True)
     summary = summarize(results, cfg)
@@ -210,9 +286,9 @@ def evaluate(cfg: EvalConfig, workers: int = 1, record: str | None = None, progr
     return summary
 
 
-def _rate(results: list[dict]) -> str:
-    objs = [o for r in results for o in r["objects"]]
-    return f"{sum(o['success'] for o in objs)}/{len(objs)}"
+def _postfix(done: list[dict]) -> dict:
+    objs = [o for r in done for o in r["objects"]]
+    return {"success": f"{sum(o['success'] for o in objs)}/{len(objs)}"}
 
 
 def _merge_recordings(paths: list[str], out: str) -> None:
@@ -280,76 +356,29 @@ def format_table(summary: dict) -> str:
     return "\n".join(rows)
 
 
-def _parse_range(text: str) -> tuple[int, int]:
-    parts = text.split("-")
-    try:
-        lo, hi = (int(parts[0]), int(parts[-1]))
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"expected N or MIN-MAX, got {text!r}") from exc
-    if len(parts) > 2 or lo < 1 or hi < lo:
-        raise argparse.ArgumentTypeError(f"expected N or MIN-MAX with 1 <= MIN <= MAX, got {text!r}")
-    return lo, hi
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m zerograsp_env.evaluate", description=__doc__.split("\n")[0])
-    p.add_argument("--policy", default="oracle", help="policy name (oracle, geometric, ...)")
-    p.add_argument("--scenes", type=int, default=10)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--object-dir", default=None, help="folder of mesh files (default: built-in objects)")
-    p.add_argument("--object-scale", choices=["keep", "normalize"], default="keep")
-    p.add_argument("--objects-per-scene", type=_parse_range, default=(3, 4), metavar="MIN-MAX")
-    p.add_argument("--max-attempts", type=int, default=3)
-    p.add_argument("--depth-noise", action="store_true", help="stereo-like depth noise")
-    p.add_argument("--width", type=int, default=640)
-    p.add_argument("--height", type=int, default=480)
-    p.add_argument("--workers", type=int, default=1, help="parallel processes (same results)")
-    p.add_argument("--threads", type=int, default=EvalConfig.threads,
-                   help="BLAS / torch threads per scene process (network results depend on it)")
+def build_parser():
+    """The ``zerograsp-evaluate`` command line: every :class:`EvalConfig` field, plus
+    ``--record FILE.rrd``, ``--json FILE.json`` and ``--quiet``."""
+    p = config_parser(EvalConfig, prog="zerograsp-evaluate",
+                      description="Run the paper's robot protocol with a policy and report per-object results.",
+                      choices={"object_scale": OBJECT_SCALES})
     p.add_argument("--record", default=None, metavar="FILE.rrd", help="write a rerun recording")
     p.add_argument("--json", default=None, metavar="FILE.json", help="write the summary as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
 
+@command
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    from zerograsp_env.errors import ZeroGraspError
     from zerograsp_env.policies import check_policy_name
 
-    try:
-        check_policy_name(args.policy)
-    except ZeroGraspError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    if args.scenes < 1:
-        print("error: --scenes must be >= 1", file=sys.stderr)
-        return 2
-    cfg = EvalConfig(
-        policy=args.policy,
-        scenes=args.scenes,
-        seed=args.seed,
-        object_dir=args.object_dir,
-        object_scale=args.object_scale,
-        objects_per_scene=args.objects_per_scene,
-        max_attempts=args.max_attempts,
-        depth_noise=args.depth_noise,
-        width=args.width,
-        height=args.height,
-        threads=args.threads,
-    )
-    if args.threads < 1:
-        print(f"error: --threads must be >= 1, got {args.threads}", file=sys.stderr)
-        return 2
-    try:
-        summary = evaluate(cfg, workers=args.workers, record=args.record, progress=not args.quiet)
-    except ZeroGraspError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    args = build_parser().parse_args(argv)
+    cfg = config_from_args(EvalConfig, args)
+    check_policy_name(cfg.policy)
+    summary = evaluate(cfg, record=args.record, progress=not args.quiet)
     print(format_table(summary))
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(summary, indent=2))
+        write_json(args.json, summary)
     if args.record:
         print(f"recording written to {args.record}")
     return 0

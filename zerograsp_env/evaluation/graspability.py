@@ -1,4 +1,5 @@
-"""A priori graspability of the objects of a scene (PRIVILEGED: for evaluation only).
+"""A priori graspability of the objects of a scene (stage: the privileged reference of the
+comparison; for evaluation only), ``zerograsp-graspability``.
 
 Some library objects cannot be picked by a parallel-jaw Panda hand in the pose they settle
 in: wider than the 8 cm opening in every direction that clears the table (large flat blobs,
@@ -15,9 +16,9 @@ moved to the object's true pose,
 1. keeps the hand (opened by 1 cm) clear of the table and of the true surfaces of all objects
    while at least 10 of the object's own surface points stay between the pads, possibly after
    backing off up to 15 mm along the approach
-   (:func:`policy.gripper_collision.deepest_free_backoff`), and
+   (:func:`zerograsp_env.hand.deepest_free_backoff`), and
 2. has a pre-grasp, straight approach and lift that can be planned from the start
-   configuration (:class:`policy.reachability.ReachabilityChecker`, either finger order),
+   configuration (:class:`zerograsp_env.reachability.ReachabilityChecker`, either finger order),
    checked best quality first for at most ``max_ik_checks`` grasps.
 
 It reads true meshes and poses (``ZeroGraspPickEnv.privileged_objects()``), so no policy may
@@ -26,14 +27,15 @@ their flag.
 
 CLI::
 
-    python -m policy.graspability --objects test --scenes 20 --seed 0 \\
+    zerograsp-graspability --objects test --scenes 20 --seed 0 \\
         --labels ~/.cache/zerograsp/datasets/zg --json runs/graspability.json
+
+The objects are resolved as by ``zerograsp-compare`` (:mod:`.objects`), so the same options
+give the same scenes.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
@@ -41,13 +43,18 @@ from pathlib import Path
 
 import numpy as np
 
+from zerograsp_env.cli import command, config_from_args, config_parser
 from zerograsp_env.errors import ZeroGraspError
 from zerograsp_env.grasp import Grasp
-
 from zerograsp_env.hand import deepest_free_backoff
+
+from .evaluate import EvalConfig, check_run_fields, derive_config, make_env
+from .objects import OBJECT_SCALES, resolve_objects
+from .output import write_json
 
 __all__ = [
     "GraspabilityConfig",
+    "GraspabilityRunConfig",
     "ObjectGraspability",
     "graspability_for_scenes",
     "load_label_records",
@@ -117,7 +124,7 @@ def load_label_records(labels_dir: str | Path, names: Sequence[str]) -> dict[str
         if not Path(path).is_file():
             raise ZeroGraspError(
                 f"no label record for object {name!r}: {path} is missing (the dataset generator "
-                f"writes it: python -m policy.data.generate --out {labels_dir} ...)"
+                f"writes it: zerograsp-generate --out {labels_dir} ...)"
             )
         records[name] = load_object_record(labels_dir, name)
     return records
@@ -176,11 +183,11 @@ def scene_graspability(
 
 def graspability_for_scenes(eval_cfg, labels_dir: str | Path, config: GraspabilityConfig = GraspabilityConfig(),
                             progress: bool = True) -> dict:
-    """Reset the evaluation's scenes (same seeds as :func:`zerograsp_env.evaluate.evaluate`)
-    and test every object.
+    """Reset the evaluation's scenes (same seeds as
+    :func:`zerograsp_env.evaluation.evaluate.evaluate`) and test every object.
 
     Args:
-        eval_cfg: The :class:`~zerograsp_env.evaluate.EvalConfig` whose scenes to test.
+        eval_cfg: The :class:`~zerograsp_env.evaluation.evaluate.EvalConfig` whose scenes to test.
         labels_dir: Dataset folder with ``objects/<name>.npz`` records.
         config: Test parameters.
         progress: Progress bar.
@@ -191,11 +198,9 @@ def graspability_for_scenes(eval_cfg, labels_dir: str | Path, config: Graspabili
     """
     from tqdm import tqdm
 
-    from zerograsp_env.evaluation.evaluate import _make_env
-
     from zerograsp_env.reachability import ReachabilityChecker
 
-    env = _make_env(eval_cfg)
+    env = make_env(eval_cfg)
     planner = ReachabilityChecker()
     scenes = []
     try:
@@ -222,27 +227,58 @@ def graspability_for_scenes(eval_cfg, labels_dir: str | Path, config: Graspabili
     }
 
 
+@dataclass(frozen=True)
+class GraspabilityRunConfig:
+    """Which scenes ``zerograsp-graspability`` tests (the scenes of ``zerograsp-compare``).
+
+    Attributes:
+        labels: Dataset folder with the objects' label records (objects/<name>.npz); required.
+        objects: test / val / train (a split of the object library), builtin or a folder of
+            mesh files.
+        scenes: Number of scenes (scene i uses seed seed + i).
+        seed: Seed of scene 0.
+        objects_per_scene: Objects per scene, MIN-MAX inclusive.
+        object_scale: keep or normalize; only used for a folder (library objects are metric).
+        width, height: Camera image size [px].
+        workers: Processes for the CoACD decompositions of a library split not prepared yet.
+    """
+
+    labels: str | None = None
+    objects: str = "test"
+    scenes: int = 20
+    seed: int = 0
+    objects_per_scene: tuple[int, int] = (3, 4)
+    object_scale: str = "keep"
+    width: int = 640
+    height: int = 480
+    workers: int = 2
+
+    def __post_init__(self) -> None:
+        if not self.labels:
+            raise ZeroGraspError("labels: a dataset folder with objects/<name>.npz label records is required "
+                                 "(--labels DIR)")
+        object.__setattr__(self, "objects_per_scene", tuple(self.objects_per_scene))
+        check_run_fields(self)
+
+
+def build_parser():
+    """The ``zerograsp-graspability`` command line: every :class:`GraspabilityRunConfig`
+    field, plus ``--json FILE.json`` and ``--quiet``."""
+    p = config_parser(GraspabilityRunConfig, prog="zerograsp-graspability",
+                      description="Which objects of the scenes a verified label grasp can pick (privileged).",
+                      choices={"object_scale": OBJECT_SCALES})
+    p.add_argument("--json", default=None, metavar="FILE.json", help="write the result here")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    return p
+
+
+@command
 def main(argv: list[str] | None = None) -> int:
-    from zerograsp_env.evaluation.evaluate import EvalConfig
-
-    from .compare import CompareConfig, _check_objects, _resolve_objects
-
-    p = argparse.ArgumentParser(prog="python -m policy.graspability", description=__doc__.split("\n")[0])
-    p.add_argument("--objects", default="test", help="library split (test / val / train), builtin or a folder")
-    p.add_argument("--scenes", type=int, default=20)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--labels", required=True, help="dataset folder with objects/<name>.npz label records")
-    p.add_argument("--json", help="write the result here")
-    args = p.parse_args(argv)
-    _check_objects(args.objects)
-    cfg = CompareConfig(objects=args.objects, scenes=args.scenes, seed=args.seed)
-    object_dir, scale, _ = _resolve_objects(cfg, progress=True)
-    eval_cfg = EvalConfig(scenes=args.scenes, seed=args.seed, object_dir=object_dir, object_scale=scale)
-    try:
-        result = graspability_for_scenes(eval_cfg, args.labels)
-    except ZeroGraspError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    args = build_parser().parse_args(argv)
+    run = config_from_args(GraspabilityRunConfig, args)
+    object_dir, scale, _ = resolve_objects(run.objects, run.object_scale, run.workers, progress=not args.quiet)
+    eval_cfg = derive_config(EvalConfig, run, object_dir=object_dir, object_scale=scale, workers=1)
+    result = graspability_for_scenes(eval_cfg, run.labels, progress=not args.quiet)
     for s in result["scenes"]:
         for o in s["objects"]:
             if not o["graspable"]:
@@ -250,10 +286,9 @@ def main(argv: list[str] | None = None) -> int:
                       f"{o['free_grasps']} collision-free, reachable {o['reachable']}")
     print(f"{result['graspable']} of {result['objects']} objects graspable at the start of their scene")
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(result, indent=1))
+        write_json(args.json, result, indent=1)
     return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    sys.exit(main())

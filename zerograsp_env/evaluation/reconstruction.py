@@ -1,8 +1,9 @@
-"""Reconstruction quality on unseen objects: CD [mm], F1@1cm and NC, next to "observed points only".
+"""Reconstruction quality on unseen objects: CD [mm], F1@1cm and NC, next to "observed points
+only" (stage: the networks' reconstructions on dataset scenes), ``zerograsp-reconstruction``.
 
 Example::
 
-    python -m policy.evaluate_reconstruction --data ~/.cache/zerograsp/datasets/zg --split test --json runs/recon.json
+    zerograsp-reconstruction --data ~/.cache/zerograsp/datasets/zg --split test --json runs/recon.json
 
 For every (scene, view) of the split, every visible object is reconstructed by each network
 (by default the shipped ``zerograsp`` and ``octree-unet`` weights; prior mean) and compared with its complete ground-truth surface (camera frame). The trivial
@@ -12,15 +13,67 @@ from them. Results are averaged over objects, overall and per family.
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 from collections import defaultdict
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["default_models", "evaluate_reconstruction", "main", "markdown_table", "plot_examples"]
+from zerograsp_env.cli import command, config_from_args, config_parser
+from zerograsp_env.errors import ZeroGraspError
+
+from .output import write_json, write_text
+
+__all__ = ["ReconstructionConfig", "build_parser", "default_models", "evaluate_reconstruction", "main",
+           "markdown_table", "parse_weights", "plot_examples"]
+
+
+@dataclass(frozen=True)
+class ReconstructionConfig:
+    """One ``zerograsp-reconstruction`` run.
+
+    Attributes:
+        data: Dataset folder; required.
+        split: Split to evaluate (the test split holds objects never seen in training).
+        weights: Weights to evaluate as [NAME=]FILE (the name defaults to the file's stem);
+            empty: the shipped zerograsp and octree-unet weights.
+        max_items: Evaluate only the first (scene, view) items (none: all).
+    """
+
+    data: str | None = None
+    split: str = "test"
+    weights: tuple[str, ...] = ()
+    max_items: int | None = None
+
+    def __post_init__(self) -> None:
+        if not self.data:
+            raise ZeroGraspError("data: a generated dataset folder is required (--data DIR)")
+        if self.max_items is not None and self.max_items < 1:
+            raise ZeroGraspError(f"max_items must be >= 1 or none, got {self.max_items}")
+        object.__setattr__(self, "weights", tuple(self.weights))
+        parse_weights(self.weights)
+
+
+def parse_weights(specs) -> dict[str, str] | None:
+    """``("a=x.safetensors", "y.safetensors")`` -> ``{"a": "x.safetensors", "y": "y.safetensors"}``;
+    None for no specs (the default models).
+
+    Raises:
+        ZeroGraspError: An empty file name or two weights with the same name.
+    """
+    if not specs:
+        return None
+    weights: dict[str, str] = {}
+    for spec in specs:
+        name, _, path = spec.rpartition("=")
+        if not path:
+            raise ZeroGraspError(f"--weights: expected [NAME=]FILE, got {spec!r}")
+        name = name or Path(path).stem
+        if name in weights:
+            raise ZeroGraspError(f"--weights: two weights named {name!r}")
+        weights[name] = path
+    return weights
 
 
 def default_models() -> dict[str, str]:
@@ -163,41 +216,41 @@ def plot_examples(data: str, split: str, weights: dict[str, str] | None, out_png
     plt.close(fig)
 
 
+def build_parser():
+    """The ``zerograsp-reconstruction`` command line: every :class:`ReconstructionConfig` field
+    (``--weights`` repeatable, or comma-separated), plus ``--json``, ``--markdown``,
+    ``--figure`` and ``--quiet``."""
+    p = config_parser(ReconstructionConfig, prog="zerograsp-reconstruction",
+                      description="Reconstruction quality on unseen objects: CD, F1@1cm and NC.",
+                      exclude=("weights",))
+    p.add_argument("--weights", action="append", default=None, metavar="[NAME=]FILE",
+                   help="weights to evaluate, repeatable or comma-separated "
+                        "(default: the shipped zerograsp and octree-unet weights)")
+    p.add_argument("--json", default=None, metavar="FILE.json", help="write the metrics as JSON")
+    p.add_argument("--markdown", default=None, metavar="FILE.md", help="write the table here")
+    p.add_argument("--figure", default=None, metavar="FILE.png",
+                   help="also draw 4 objects: observed / reconstructed / true")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+@command
 def main(argv: list[str] | None = None) -> int:
     import zerograsp_env  # noqa: F401
-    from zerograsp_env.errors import ZeroGraspError
 
-    p = argparse.ArgumentParser(prog="python -m policy.evaluate_reconstruction", description=__doc__.split("\n")[0])
-    p.add_argument("--data", required=True)
-    p.add_argument("--split", default="test")
-    p.add_argument("--weights", action="append", default=None, metavar="[NAME=]FILE",
-                   help="weights to evaluate, repeatable (default: the shipped zerograsp and octree-unet weights)")
-    p.add_argument("--max-items", type=int, default=None)
-    p.add_argument("--json", default=None)
-    p.add_argument("--markdown", default=None)
-    p.add_argument("--figure", default=None, metavar="FILE.png", help="also draw 4 objects: observed / reconstructed / true")
-    args = p.parse_args(argv)
-    weights = None
-    if args.weights:
-        weights = {}
-        for w in args.weights:
-            name, _, path = w.rpartition("=")
-            weights[name or Path(path).stem] = path
-    try:
-        res = evaluate_reconstruction(args.data, args.split, weights, args.max_items)
-    except ZeroGraspError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    args = build_parser().parse_args(argv)
+    specs = tuple(w.strip() for arg in (args.weights or ()) for w in arg.split(",") if w.strip())
+    cfg = config_from_args(ReconstructionConfig, args, weights=specs)
+    weights = parse_weights(cfg.weights)
+    res = evaluate_reconstruction(cfg.data, cfg.split, weights, cfg.max_items, progress=not args.quiet)
     table = markdown_table(res)
     print(table)
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(res, indent=2))
+        write_json(args.json, res)
     if args.markdown:
-        Path(args.markdown).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.markdown).write_text(table + "\n")
+        write_text(args.markdown, table + "\n")
     if args.figure:
-        plot_examples(args.data, args.split, weights, args.figure)
+        plot_examples(cfg.data, cfg.split, weights, args.figure)
     return 0
 
 

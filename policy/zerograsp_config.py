@@ -1,0 +1,103 @@
+"""Parameters of the ``zerograsp`` policy (:class:`policy.zerograsp.ZeroGraspPolicy`).
+
+One frozen dataclass for every stage of its pipeline: mask source, network input, decoding,
+contact refinement, collision and shape-sample checks, re-planning memory, grasp-NMS and the
+reachability choice. Lengths in metres, angles in degrees.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from zerograsp_env.errors import ZeroGraspError
+
+from .contact_refinement import ContactRefinementConfig
+from .memory import RepeatConfig
+
+__all__ = ["COLLISION_MODES", "MASK_SOURCES", "ZeroGraspConfig"]
+
+MASK_SOURCES = ("sim", "depth")
+COLLISION_MODES = ("reconstruction", "depth", "none")
+
+
+@dataclass(frozen=True)
+class ZeroGraspConfig:
+    """Parameters of :class:`ZeroGraspPolicy` (lengths [m], angles [deg]).
+
+    Attributes:
+        weights: Weights file (default ``policy/weights/zerograsp.safetensors``).
+        masks: ``"sim"`` (masks given with the observation) or ``"depth"`` (own segmentation).
+        refine: Contact-based refinement of width and depth.
+        collision: ``"reconstruction"`` (+ subsampled observed points), ``"depth"`` (observed
+            points only) or ``"none"``.
+        num_shape_samples: Extra CVAE shape samples for the stability score (0: off; ignored
+            by networks without a CVAE, and unless ``collision="reconstruction"``).
+        stability_weight: ``w`` of the stability factor.
+        max_points_per_object: Observed points per object fed to the network (subsampled).
+        min_object_pixels: Smaller masks are ignored.
+        grasps_per_object: Decoded surface points per object, best score first.
+        extra_approaches_deg: Extra approaches per decoded point (see
+            :func:`policy.grasp_decoding.decode_grasps`).
+        min_score: Decoded grasps scoring below this are dropped.
+        observed_stride: Every n-th observed point joins the reconstruction as obstacle.
+        collision_backoffs_m: TCP offsets back along the approach tried, in order, for a
+            colliding grasp; the first collision-free one with the object still between the
+            pads is kept (table dips, palm on a tall neighbour) [m].
+        backoff_penalty_per_m: Score factor ``1 - penalty * backoff`` (deeper is better).
+        depth_voxel_m: Voxel size of the observed obstacle cloud with ``collision="depth"``.
+        max_points_in_collision: Obstacle points tolerated inside the hand boxes.
+        min_points_between_fingers: Fewer points between the fingers = empty grasp.
+        table_height_m: Height of the table plane in the world frame (calibration).
+        nms_translation_m, nms_rotation_deg: Grasp-NMS radii.
+        max_ranked: Grasps kept after NMS.
+        max_ik_checks: Ranked grasps tried with IK in :meth:`ZeroGraspPolicy.act`.
+        max_line_checks: Of those, this many get full line plans (the rest spot checks).
+        repeat_distance_m, repeat_angle_deg, repeat_penalty: A grasp whose TCP lies within
+            ``repeat_distance_m`` of an earlier attempt of the episode and whose gripper frame
+            is within ``repeat_angle_deg`` of it (finger-swap symmetric) has its score
+            multiplied by ``repeat_penalty`` per such attempt (:mod:`policy.memory`).
+        threads: torch CPU threads (None: torch's default).
+        refinement: Gaps and limits of the contact refinement.
+    """
+
+    weights: str | None = None
+    masks: str = "sim"
+    refine: bool = True
+    collision: str = "reconstruction"
+    num_shape_samples: int = 2
+    stability_weight: float = 0.5
+    max_points_per_object: int = 2048
+    min_object_pixels: int = 50
+    grasps_per_object: int = 48
+    extra_approaches_deg: tuple[float, ...] = (0.0, 35.0, -35.0)
+    min_score: float = 0.0
+    observed_stride: int = 5
+    collision_backoffs_m: tuple[float, ...] = (0.0, 0.005, 0.01)
+    backoff_penalty_per_m: float = 20.0
+    depth_voxel_m: float = 0.004
+    max_points_in_collision: int = 2
+    min_points_between_fingers: int = 10
+    table_height_m: float = 0.0
+    nms_translation_m: float = 0.03
+    nms_rotation_deg: float = 30.0
+    max_ranked: int = 60
+    max_ik_checks: int = 30
+    max_line_checks: int = 6
+    repeat_distance_m: float = 0.02
+    repeat_angle_deg: float = 30.0
+    repeat_penalty: float = 0.3
+    threads: int | None = None
+    refinement: ContactRefinementConfig = field(default_factory=ContactRefinementConfig)
+
+    def __post_init__(self) -> None:
+        if self.masks not in MASK_SOURCES:
+            raise ZeroGraspError(f"masks must be one of {list(MASK_SOURCES)}, found {self.masks!r}")
+        if self.collision not in COLLISION_MODES:
+            raise ZeroGraspError(f"collision must be one of {list(COLLISION_MODES)}, found {self.collision!r}")
+        if self.num_shape_samples < 0:
+            raise ZeroGraspError(f"num_shape_samples must be >= 0, found {self.num_shape_samples}")
+
+    @property
+    def repeat(self) -> RepeatConfig:
+        """The repeat penalty of :class:`policy.memory.RepeatMemory` from the ``repeat_*`` settings."""
+        return RepeatConfig(self.repeat_distance_m, self.repeat_angle_deg, self.repeat_penalty)
