@@ -75,7 +75,12 @@ def _attribute_docs(cls) -> dict[str, str]:
                 out[n] += " " + line.strip()
         elif not line.strip() and out:
             current = []
-    return {k: v.replace("%", "%%") for k, v in out.items()}
+    # Plain text for --help: drop reST roles and literal markup, escape argparse's %.
+    def plain(text: str) -> str:
+        text = re.sub(r":\w+:`~?([^`]+)`", r"\1", text)
+        return text.replace("``", "").replace("%", "%%")
+
+    return {k: plain(v) for k, v in out.items()}
 
 
 def _none_or(convert: Callable) -> Callable:
@@ -144,6 +149,7 @@ def add_config_arguments(parser: argparse.ArgumentParser, cls, exclude=(), choic
         if f.name in choices:
             kw["choices"] = list(choices[f.name])
         flag = "--" + f.name.replace("_", "-")
+        kw.setdefault("metavar", None if kw.get("action") or kw.get("choices") else f.name.upper())
         shown = ",".join(map(str, default)) if isinstance(default, tuple) and kw.get("metavar") == "A,B,..." else (
             "-".join(map(str, default)) if isinstance(default, tuple) else default)
         help_text = docs.get(f.name, "")
