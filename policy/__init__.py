@@ -1,7 +1,20 @@
-"""Grasp policies: baselines (oracle, geometric) and the ZeroGrasp network.
+"""Grasp policies: baselines (oracle, geometric) and the ZeroGrasp network (the middle layer:
+it imports :mod:`zerograsp_env` below it, never :mod:`zerograsp_env.evaluation` above it).
 
 Policies see only what a real robot sees (the observation dict of ``ZeroGraspPick-v0``);
-the ``oracle`` is the one documented exception (privileged simulator state).
+the ``oracle`` is the one documented exception: it receives the simulator's ground truth as an
+explicit argument of ``act``. Where each stage lives:
+
+* shared by the policies: :mod:`.perception` (normals, voxel downsampling, free-space test),
+  :mod:`.memory` (the repeat penalty), :mod:`.grasp_nms`;
+* :mod:`.oracle`; :mod:`.geometric` (+ :mod:`.geometric_config`, :mod:`.geometric_candidates`);
+* masks from depth: :mod:`.instance_segmentation` (+ :mod:`.segmentation_config`,
+  :mod:`.support_plane`, :mod:`.instance_clustering`);
+* ZeroGrasp: :mod:`.observation` (network input), :mod:`.grasp_decoding`,
+  :mod:`.contact_refinement`, :mod:`.zerograsp` (the policy and its variants, registered as
+  entry points) with :mod:`.zerograsp_config`;
+* the network :mod:`.model`, its weights :mod:`.weights`, training :mod:`.train` with
+  :mod:`.metrics`, and its data :mod:`.data`.
 
 Why this package loads Triton: the network's ocnn imports Triton (installed with torch), whose
 ``libtriton.so`` bundles its own LLVM. Mesa's software renderer (llvmpipe, used by EGL and

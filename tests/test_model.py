@@ -303,10 +303,13 @@ def test_cvae_samples_differ_and_prior_mean_is_deterministic(trained, scenes):
 def test_kl_divergence():
     mu, lv = torch.randn(3, 4), torch.randn(3, 4)
     assert torch.allclose(kl_divergence(mu, lv, mu, lv), torch.zeros(3), atol=1e-6)
-    q = torch.distributions.Normal(mu, (0.5 * lv).exp())
-    p = torch.distributions.Normal(torch.zeros(3, 4), torch.ones(3, 4))
-    expected = torch.distributions.kl_divergence(q, p).sum(1)
-    assert torch.allclose(kl_divergence(mu, lv, torch.zeros(3, 4), torch.zeros(3, 4)), expected, atol=1e-5)
+    # Closed forms: a unit shift of the mean costs 0.5 per dimension; a variance s^2 against 1
+    # costs 0.5 (s^2 - 1 - ln s^2); KL is not symmetric.
+    zeros = torch.zeros(3, 4)
+    assert torch.allclose(kl_divergence(zeros + 1.0, zeros, zeros, zeros), torch.full((3,), 2.0), atol=1e-6)
+    lv2 = torch.full((3, 4), float(np.log(4.0)))
+    assert torch.allclose(kl_divergence(zeros, lv2, zeros, zeros), torch.full((3,), 4 * 0.5 * (4.0 - 1.0 - np.log(4.0))), atol=1e-5)
+    assert not torch.allclose(kl_divergence(zeros, lv2, zeros, zeros), kl_divergence(zeros, zeros, zeros, lv2))
 
 
 def test_multi_object_attention_stays_within_a_scene_and_is_translation_invariant():

@@ -5,6 +5,22 @@ Importing the package registers the gymnasium env ``ZeroGraspPick-v0``::
     import gymnasium as gym
     import zerograsp_env  # noqa: F401
     env = gym.make("ZeroGraspPick-v0", num_objects=(3, 4), render_mode="rgb_array")
+
+This package is the bottom layer and imports no policy. One module per stage:
+
+* robot: :mod:`.robot_description` (URDF, Pinocchio), :mod:`.robot` (MuJoCo servos, fingers,
+  pads), :mod:`.hand` (the hand's measured box model, its collision check, gripper constants);
+* scene: :mod:`.scene`, :mod:`.objects` (+ :mod:`.mesh_repair`, :mod:`.convex_decomposition`),
+  :mod:`.builtin_objects`, :mod:`.object_pool`, :mod:`.clutter`, :mod:`.camera`;
+* execution: :mod:`.simulation`, :mod:`.ik`, :mod:`.trajectory`, :mod:`.executor`,
+  :mod:`.reachability`, :mod:`.grasp` (action and GraspNet conventions);
+* the env: :mod:`.protocol` (the paper's robot protocol), :mod:`.pick_v0`;
+* the policy interface: :mod:`.policies` (Policy, PolicyOutput, the entry-point registry);
+* recordings: :mod:`.recording`, :mod:`.recording_attempt`, :mod:`.drawing`;
+* shared tools: :mod:`.cache` (content-hash cache, atomic writes), :mod:`.parallel` (the task
+  pool), :mod:`.cli` (the command-line style), :mod:`.errors`.
+
+Evaluation sits on top in :mod:`zerograsp_env.evaluation` (it imports :mod:`policy`).
 """
 
 # Pinocchio must be loaded before CoACD: CoACD's shared library breaks urdfdom's number

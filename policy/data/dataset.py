@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 from torch.utils.data import Dataset
 
-from zerograsp_env.camera import depth_to_points_camera
+from zerograsp_env.camera import depth_to_points_camera, transform_points
 from zerograsp_env.errors import ZeroGraspError
 
 from .object_store import load_object_record
@@ -158,7 +158,7 @@ class GraspSceneDataset(Dataset):
         if len(rows):
             rot = rows[:, 4:13].reshape(-1, 3, 3)
             rows[:, 4:13] = np.einsum("ij,gjk->gik", T_cam_world[:3, :3], rot).reshape(-1, 9)
-            rows[:, 13:16] = rows[:, 13:16] @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]
+            rows[:, 13:16] = transform_points(rows[:, 13:16], T_cam_world)
         return {
             "scene_index": scene["scene_index"],
             "rgb": view["rgb"],

@@ -16,7 +16,6 @@ import mujoco
 import numpy as np
 from scipy.spatial import cKDTree
 
-from zerograsp_env.hand import check_grasps
 from zerograsp_env.camera import (
     CameraConfig,
     CameraRenderer,
@@ -24,8 +23,10 @@ from zerograsp_env.camera import (
     apply_depth_noise,
     cam_to_world_opencv,
     look_at_xyaxes,
+    transform_points,
 )
 from zerograsp_env.clutter import ClutterConfig, drop_and_settle
+from zerograsp_env.hand import check_grasps
 from zerograsp_env.objects import ObjectAsset
 from zerograsp_env.scene import CAMERA_NAME, CellLayout
 from zerograsp_env.simulation import CellSimulation
@@ -157,7 +158,7 @@ def scene_grasp_labels(
     n = len(objects)
     # Obstacles for the collision test: every 4th surface point (~3 mm apart on a 10 cm
     # object, well below the 10 mm finger thickness) keeps the test 4x cheaper.
-    world_pts = [objects[k]["points_m"][::4] @ poses[k][:3, :3].T + poses[k][:3, 3] for k in range(n)]
+    world_pts = [transform_points(objects[k]["points_m"][::4], poses[k]) for k in range(n)]
     valid_index, point_labels, rows = [], [], []
     for k in range(n):
         gs = grasp_set_from_record(objects[k])

@@ -92,9 +92,10 @@ class OctreeCVAE(nn.Module):
 
 
 def kl_divergence(mu_q: torch.Tensor, logvar_q: torch.Tensor, mu_p: torch.Tensor, logvar_p: torch.Tensor) -> torch.Tensor:
-    """KL(q || p) of diagonal Gaussians, summed over z: (O, z) x 4 -> (O,)."""
-    var_ratio = (logvar_q - logvar_p).exp()
-    return 0.5 * (var_ratio + (mu_q - mu_p) ** 2 / logvar_p.exp() - 1.0 - (logvar_q - logvar_p)).sum(1)
+    """KL(q || p) of diagonal Gaussians, summed over z: (O, z) x 4 -> (O,) (torch.distributions)."""
+    q = torch.distributions.Normal(mu_q, (0.5 * logvar_q).exp())
+    p = torch.distributions.Normal(mu_p, (0.5 * logvar_p).exp())
+    return torch.distributions.kl_divergence(q, p).sum(1)
 
 
 def reparameterize(mu: torch.Tensor, logvar: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
