@@ -16,8 +16,11 @@ from zerograsp_env.evaluation.compare import CompareConfig, build_parser, comman
 from zerograsp_env.evaluation.comparison_report import (
     format_markdown,
     format_markdown_table,
+    format_pairwise_table,
     known_graspable,
+    pairwise_tests,
     plot_comparison,
+    statistics_settings,
     table_rows,
 )
 from zerograsp_env.evaluation.evaluate import EvalConfig
@@ -59,6 +62,9 @@ def test_every_policy_saw_the_same_scenes_and_objects(run):
     assert result["reused"] == {p: False for p in POLICIES}
     md = (run / "comparison.md").read_text()
     assert "zerograsp-compare --policies geometric,oracle" in md and "python -m" not in md
+    (pair,) = result["pairwise"]  # geometric against the reference, the last policy
+    assert (pair["policy"], pair["reference"], pair["objects"], pair["unmatched"]) == ("geometric", "oracle", 2, 0)
+    assert result["statistics"]["reference"] == "oracle" and "Pairwise tests" in md
 
 
 def test_same_config_reuses_policy_json_and_force_reruns(run, tmp_path, monkeypatch):
@@ -120,8 +126,12 @@ def test_table_rows_and_markdown_of_a_canned_summary():
     assert (p["policy_s_median"], p["policy_s_mean"]) == (0.123, 0.2)
     lines = format_markdown_table(rows).splitlines()
     assert lines[0].startswith("| policy | objects | success % | first-attempt % | mean attempts |")
-    assert lines[2] == "| `p` | 3 | 33.3 | 33.3 | 2.33 | 0.123 / 0.200 | ik_unreachable 4, empty 2, slipped 2 |"
-    assert lines[3] == "| `q` | 3 | 66.7 | 33.3 | 2.00 | n/a / n/a | - |"
+    assert lines[0].endswith("| top failure reasons | success 95 % CI | first-attempt 95 % CI |")  # CIs last
+    # One scene: no between-scene variation, so no CI.
+    assert lines[2] == ("| `p` | 3 | 33.3 | 33.3 | 2.33 | 0.123 / 0.200 | ik_unreachable 4, empty 2, slipped 2 "
+                        "| n/a | n/a |")
+    assert lines[3] == "| `q` | 3 | 66.7 | 33.3 | 2.00 | n/a / n/a | - | n/a | n/a |"
+    assert (p["scenes"], p["success_ci_pct"], p["first_attempt_ci_pct"]) == (1, None, None)
 
 
 def _canned_result(**config):
@@ -140,6 +150,85 @@ def test_markdown_report_and_plot_of_a_canned_result(tmp_path):
     assert "Wall time 12 s (reused: p)." in md
     assert "Known graspable" in format_markdown(_canned_result(labels="/data/zg"))
     png = plot_comparison(_canned_result(), tmp_path / "sub" / "c.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def _scenes(successes: dict[int, dict[str, int]]) -> list[dict]:
+    """Objects x, y, z in every scene; ``successes[scene][name]`` = attempts of a picked object."""
+    return [{"scene": scene, "name": name, "success": name in picked, "attempts": picked.get(name, 3)}
+            for scene, picked in successes.items() for name in "xyz"]
+
+
+#: A canned comparison on 4 scenes of 3 objects: `a` picks 6 objects more than the reference
+#: `ref` (and loses none), `same` has the reference's outcomes.
+_REF = _scenes({0: {"x": 1}, 1: {"x": 1}, 2: {"x": 1}, 3: {}})
+MULTI = {
+    "a": _summary("a", _scenes({0: {"x": 1, "y": 1, "z": 2}, 1: {"x": 1, "y": 1, "z": 1}, 2: {"x": 1, "y": 2},
+                                3: {"x": 1}})),
+    "same": _summary("same", _REF),
+    "ref": _summary("ref", _REF),
+}
+
+
+def test_ci_columns_and_pairwise_tests_of_a_canned_multi_scene_summary():
+    rows = {r["policy"]: r for r in table_rows(MULTI, resamples=2000)}
+    a = rows["a"]
+    assert (a["objects"], a["scenes"], a["success_pct"], a["first_attempt_pct"]) == (12, 4, 75.0, 58.3)
+    assert a["success_ci_pct"][0] < 75.0 < a["success_ci_pct"][1] <= 100.0
+    assert a["first_attempt_ci_pct"][0] < 58.3 < a["first_attempt_ci_pct"][1]
+    assert rows["same"]["success_ci_pct"] == rows["ref"]["success_ci_pct"]  # same seed, same scenes resampled
+    assert table_rows(MULTI, resamples=2000) == table_rows(MULTI, resamples=2000)  # deterministic
+
+    tests = pairwise_tests(MULTI, resamples=2000)
+    assert [(t["policy"], t["reference"]) for t in tests] == [("a", "ref"), ("same", "ref")]  # vs the last policy
+    t = tests[0]
+    assert (t["objects"], t["scenes"], t["unmatched"]) == (12, 4, 0)
+    success, first = t["success"], t["first_attempt"]
+    assert (success["b01"], success["b10"], success["mcnemar_p"]) == (0, 6, 0.0312)  # 2 * 0.5**6, 3 digits
+    assert success["diff_pct"] == 50.0 and 0.0 < success["diff_ci_pct"][0] <= 50.0 <= success["diff_ci_pct"][1]
+    assert success["bootstrap_p"] == float(f"{2 / 2001:.3g}")  # every scene gains: no resample at or below 0
+    assert (first["b01"], first["b10"], first["mcnemar_p"], first["diff_pct"]) == (0, 4, 0.125, 33.3)
+    identical = tests[1]["success"]
+    assert (identical["diff_pct"], identical["diff_ci_pct"], identical["bootstrap_p"], identical["mcnemar_p"]) == (
+        0.0, [0.0, 0.0], 1.0, 1.0)
+    assert pairwise_tests(MULTI, [("a", "same")], resamples=2000)[0]["success"] == success  # any pair
+    assert pairwise_tests({"ref": MULTI["ref"]}) == []  # one policy: nothing to test
+
+
+def test_pairwise_tests_match_objects_by_scene_and_name():
+    shuffled = dict(MULTI["a"], objects=list(reversed(MULTI["a"]["objects"])))
+    assert pairwise_tests({"a": shuffled, "ref": MULTI["ref"]}, resamples=500) == pairwise_tests(
+        {"a": MULTI["a"], "ref": MULTI["ref"]}, resamples=500)
+    fewer = dict(MULTI["ref"], objects=MULTI["ref"]["objects"][1:])  # ref lost (scene 0, x), a success of both
+    (t,) = pairwise_tests({"a": MULTI["a"], "ref": fewer}, resamples=500)
+    assert (t["objects"], t["unmatched"], t["success"]["b10"], t["success"]["b01"]) == (11, 1, 6, 0)
+
+
+def test_markdown_shows_the_pairwise_table(tmp_path):
+    rows = table_rows(MULTI, resamples=2000)
+    result = {
+        "config": dataclasses.asdict(CompareConfig(policies=tuple(MULTI), scenes=4, objects="builtin")),
+        "objects": {"source": "builtin"}, "rows": rows, "command": "zerograsp-compare --policies a,same,ref",
+        "reused": {}, "wall_time_s": 1.0, "pairwise": pairwise_tests(MULTI, resamples=2000),
+        "statistics": statistics_settings("ref", resamples=2000),
+    }
+    md = format_markdown(result)
+    lines = md.splitlines()
+    assert format_markdown_table(rows) in md  # the policy table, unchanged columns first
+    start = lines.index(format_pairwise_table(result["pairwise"]).splitlines()[0])
+    assert "reference `ref`" in lines[start - 2]
+    assert lines[start] == (
+        "| policy | reference | paired objects / scenes | success diff pp [95 % CI] | success p bootstrap / McNemar "
+        "| success wins / losses | first-attempt diff pp [95 % CI] | first-attempt p bootstrap / McNemar "
+        "| first-attempt wins / losses |")
+    lo, hi = result["pairwise"][0]["success"]["diff_ci_pct"]
+    assert lines[start + 2].startswith(
+        f"| `a` | `ref` | 12 / 4 | +50.0 [{lo:.1f}, {hi:.1f}] | 0.001 / 0.0312 | 6 / 0 |")
+    assert lines[start + 3] == ("| `same` | `ref` | 12 / 4 | +0.0 [0.0, 0.0] | 1 / 1 | 0 / 0 "
+                                "| +0.0 [0.0, 0.0] | 1 / 1 | 0 / 0 |")
+    assert "2000 resamples, seed 0" in md and "not corrected for multiple comparisons" in md
+    assert "Pairwise tests" not in format_markdown(dict(result, pairwise=[]))  # one policy: no table
+    png = plot_comparison(result, tmp_path / "c.png")  # CIs as error bars
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 

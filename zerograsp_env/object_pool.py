@@ -1,4 +1,4 @@
-"""Where the objects of a scene come from: the built-in set or a folder of mesh files."""
+"""Where the objects of a scene come from: the built-in set, a folder of mesh files or of URDFs."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import numpy as np
 from .builtin_objects import builtin_object_assets
 from .errors import ZeroGraspError
 from .objects import ObjectAsset, ObjectLoadConfig, find_mesh_files, load_object_asset, object_names_for_files
+from .urdf_objects import find_urdf_files, load_urdf_object_asset
 
 __all__ = ["ObjectPool"]
 
@@ -17,9 +18,12 @@ class ObjectPool:
     """A set of candidate objects a scene draws from.
 
     Args:
-        object_dir: Folder searched recursively for mesh files (one file = one object); None
-            for the built-in set.
-        config: Scale mode, size range and density for mesh files.
+        object_dir: Folder searched recursively for object files; None for the built-in set.
+            If it holds ``*.urdf`` files, each URDF is one object (its meshes are not objects of
+            their own; :mod:`~zerograsp_env.urdf_objects`); else each mesh file is one object.
+        config: Scale mode, size range and density for mesh files (URDF objects are metric and
+            take their mass from the URDF; they use only the CoACD settings, and the density
+            when a URDF gives no mass).
 
     Files are converted lazily (and CoACD results cached on disk), so a large folder costs only
     what the scenes use.
@@ -28,13 +32,17 @@ class ObjectPool:
     def __init__(self, object_dir: str | Path | None = None, config: ObjectLoadConfig = ObjectLoadConfig()):
         self.config = config
         self._cache: dict[tuple[int, float | None], ObjectAsset] = {}
+        self._urdf = False
         if object_dir is None:
             self._builtin = builtin_object_assets()
             self._files: list[Path] = []
             self.names = [a.name for a in self._builtin]
         else:
             self._builtin = []
-            self._files = find_mesh_files(object_dir)
+            self._files = find_urdf_files(object_dir)
+            self._urdf = bool(self._files)
+            if not self._urdf:
+                self._files = find_mesh_files(object_dir)
             self.names = object_names_for_files(self._files)
         if not self.names:
             raise ZeroGraspError(f"no objects found in {object_dir!r}")
@@ -49,7 +57,7 @@ class ObjectPool:
         out = []
         for i in idx:
             size = None
-            if self._files and self.config.scale == "normalize":
+            if self._files and not self._urdf and self.config.scale == "normalize":
                 size = float(rng.uniform(*self.config.size_range_m))
             out.append(self.get(int(i), size))
         if replace:  # keep names unique within a scene
@@ -67,7 +75,9 @@ class ObjectPool:
         if self._builtin:
             return self._builtin[index]
         key = (index, None if target_size_m is None else round(target_size_m, 6))
-        if key not in self._cache:
+        if key not in self._cache and self._urdf:
+            self._cache[key] = load_urdf_object_asset(self._files[index], self.config, name=self.names[index])
+        elif key not in self._cache:
             self._cache[key] = load_object_asset(
                 self._files[index], self.config, target_size_m=target_size_m, name=self.names[index]
             )

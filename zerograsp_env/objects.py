@@ -39,6 +39,7 @@ __all__ = [
     "find_mesh_files",
     "object_names_for_files",
     "load_object_asset",
+    "read_mesh_file",
     "make_object_asset",
     "convex_decomposition",
 ]
@@ -70,6 +71,8 @@ class ObjectAsset:
             object frame; symmetric positive definite.
         rgba: Colour of shape (4,) float64 in [0, 1].
         source: File path the mesh came from, or ``"builtin:<name>"``.
+        friction: Sliding friction coefficient of the collision hulls (from the URDF for URDF
+            objects; 1.0, the scene's object friction, otherwise).
     """
 
     name: str
@@ -80,6 +83,7 @@ class ObjectAsset:
     inertia_kg_m2: np.ndarray
     rgba: np.ndarray
     source: str
+    friction: float = 1.0
 
     @property
     def extents_m(self) -> np.ndarray:
@@ -233,6 +237,39 @@ def load_object_asset(
         raise ValueError(
             f"scale='normalize' needs a positive target_size_m [m], got {target_size_m!r}"
         )
+    mesh, rgba = read_mesh_file(path)
+    name = path.stem if name is None else name
+
+    extent = float(np.max(mesh.extents))
+    if extent <= 0.0:
+        raise MeshLoadError(f"mesh file {str(path)!r} is degenerate (all vertices coincide)")
+    if config.scale == "normalize":
+        mesh.apply_scale(float(target_size_m) / extent)
+    else:
+        lo, hi = KEEP_EXTENT_RANGE_M
+        if not lo <= extent <= hi:
+            raise MeshLoadError(
+                f"mesh file {str(path)!r} has a longest extent of {extent:.4g}, which as metres is "
+                f"outside [{lo}, {hi}] m; if it is not in metres, load it with scale='normalize'"
+            )
+    return make_object_asset(mesh, name=name, source=str(path), config=config, rgba=rgba)
+
+
+def read_mesh_file(path: str | Path) -> tuple[trimesh.Trimesh, np.ndarray | None]:
+    """Read a mesh file as one unprocessed triangle mesh (file units) and its colour.
+
+    Args:
+        path: OBJ / STL / PLY / GLB / GLTF file. GLB/GLTF scenes are flattened into one mesh.
+
+    Returns:
+        The mesh (vertices as in the file, no merging) and its mean colour (4,) in [0, 1] from
+        the file's material / texture / vertex colours, or None if it has none.
+
+    Raises:
+        MeshLoadError: The file is missing, unreadable, has no faces or non-finite vertices. The
+            message names it.
+    """
+    path = Path(path)
     if not path.is_file():
         raise MeshLoadError(f"mesh file {str(path)!r} does not exist or is not a file")
     try:
@@ -249,23 +286,8 @@ def load_object_asset(
     vertices = np.asarray(loaded.vertices, dtype=np.float64)
     if not np.all(np.isfinite(vertices)):
         raise MeshLoadError(f"mesh file {str(path)!r} has NaN or infinite vertex coordinates")
-    name = path.stem if name is None else name
     rgba = _mesh_color(loaded)
-    mesh = trimesh.Trimesh(vertices=vertices, faces=np.asarray(loaded.faces), process=False)
-
-    extent = float(np.max(mesh.extents))
-    if extent <= 0.0:
-        raise MeshLoadError(f"mesh file {str(path)!r} is degenerate (all vertices coincide)")
-    if config.scale == "normalize":
-        mesh.apply_scale(float(target_size_m) / extent)
-    else:
-        lo, hi = KEEP_EXTENT_RANGE_M
-        if not lo <= extent <= hi:
-            raise MeshLoadError(
-                f"mesh file {str(path)!r} has a longest extent of {extent:.4g}, which as metres is "
-                f"outside [{lo}, {hi}] m; if it is not in metres, load it with scale='normalize'"
-            )
-    return make_object_asset(mesh, name=name, source=str(path), config=config, rgba=rgba)
+    return trimesh.Trimesh(vertices=vertices, faces=np.asarray(loaded.faces), process=False), rgba
 
 
 # --------------------------------------------------------------------------------------------

@@ -193,7 +193,7 @@ def _add_object(spec: mujoco.MjSpec, index: int, asset: ObjectAsset) -> None:
             meshname=f"{name}_hull_{k}",
             group=ROBOT_COLLISION_GROUP,
             rgba=[0.8, 0.3, 0.3, 0.5],
-            friction=[1.0, 0.01, 0.0005],
+            friction=[asset.friction, 0.01, 0.0005],  # sliding from the asset (URDF; default 1.0)
             condim=4,
             density=0.0,
         )

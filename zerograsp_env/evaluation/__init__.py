@@ -11,6 +11,7 @@ One module per stage (each command builds its options from its config dataclass 
 * :mod:`.compare`: every policy on the same scenes, reusing earlier per-policy results
   (``zerograsp-compare``);
 * :mod:`.comparison_report`: the comparison's table, Markdown, plot and JSON;
+* :mod:`.statistics`: bootstrap intervals over scenes, paired bootstrap and McNemar tests;
 * :mod:`.graspability`: which objects a verified label grasp can pick (privileged;
   ``zerograsp-graspability``);
 * :mod:`.grasp_ap_metric`: GraspNet-style grasp AP of ranked grasps against true models;

@@ -10,9 +10,11 @@ with its CoACD hulls; ``builtin``, the env's built-in objects; or a folder of me
 
 Outputs under ``--out`` (default ``runs/compare``): ``<policy>.json`` per policy (the config and
 the evaluate summary; an existing file with the same config is reused unless ``--force``),
-``comparison.json``, ``comparison.md`` (table, command, config) and ``comparison.png``
-(:mod:`.comparison_report`). With ``--labels`` also ``graspability.json``
-(:mod:`.graspability`, reused the same way).
+``comparison.json``, ``comparison.md`` (table, pairwise tests, command, config) and
+``comparison.png`` (:mod:`.comparison_report`). With ``--labels`` also ``graspability.json``
+(:mod:`.graspability`, reused the same way). Statistics (:mod:`.statistics`): 95 % bootstrap CIs
+over scenes per policy, and every policy tested against the reference, the last policy of
+``--policies`` (paired bootstrap difference and exact McNemar test on the same objects).
 
 CLI::
 
@@ -33,7 +35,15 @@ from pathlib import Path
 from zerograsp_env.cli import command, config_from_args, config_parser
 from zerograsp_env.errors import ZeroGraspError
 
-from .comparison_report import format_markdown_table, known_graspable, table_rows, write_report
+from .comparison_report import (
+    format_markdown_table,
+    format_pairwise_table,
+    known_graspable,
+    pairwise_tests,
+    statistics_settings,
+    table_rows,
+    write_report,
+)
 from .evaluate import EvalConfig, check_run_fields, derive_config, evaluate
 from .objects import OBJECT_SCALES, check_objects, resolve_objects
 from .output import write_json
@@ -184,8 +194,10 @@ def compare(cfg: CompareConfig, command: str | None = None, progress: bool = Tru
 
     Returns:
         The content of ``<out>/comparison.json``: ``format``, ``command``, ``config``,
-        ``objects``, ``rows`` (the table, same numbers as the Markdown), ``graspable``,
-        ``summaries`` {policy: evaluate summary}, ``reused`` {policy: bool}, ``wall_time_s``.
+        ``objects``, ``rows`` (the table, same numbers as the Markdown, with the CIs),
+        ``pairwise`` (:func:`~.comparison_report.pairwise_tests`: every policy against the last
+        one), ``statistics`` (their settings), ``graspable``, ``summaries`` {policy: evaluate
+        summary}, ``reused`` {policy: bool}, ``wall_time_s``.
 
     Raises:
         ZeroGraspError: Unknown policy (the message lists the available ones), bad objects or
@@ -225,6 +237,8 @@ def compare(cfg: CompareConfig, command: str | None = None, progress: bool = Tru
         "config": dataclasses.asdict(cfg),
         "objects": objects,
         "rows": table_rows(summaries, graspable),
+        "pairwise": pairwise_tests(summaries),
+        "statistics": statistics_settings(cfg.policies[-1]),
         "graspable": None if graspable is None else sorted([s, n] for (s, n), ok in graspable.items() if ok),
         "summaries": summaries,
         "reused": reused,
@@ -271,6 +285,8 @@ def main(argv: list[str] | None = None) -> int:
     cfg = config_from_args(CompareConfig, args)
     result = compare(cfg, command=f"{_PROG} " + shlex.join(argv) if argv else _PROG, progress=not args.quiet)
     print(format_markdown_table(result["rows"]))
+    if result["pairwise"]:
+        print(f"\nagainst the reference `{cfg.policies[-1]}`:\n" + format_pairwise_table(result["pairwise"]))
     print(f"\nwritten: {', '.join(str(Path(cfg.out) / n) for n in ('comparison.json', 'comparison.md', 'comparison.png'))}")
     return 0
 
