@@ -286,3 +286,44 @@ def apply_depth_noise(
     )
     noisy[drop] = 0.0
     return noisy.astype(np.float32)
+
+
+def apply_dex_noise(
+    depth_m: np.ndarray,
+    rng: np.random.Generator,
+    gamma_shape: float = 1000.0,
+    gamma_scale: float = 0.001,
+    field_probability: float = 0.5,
+    field_sigma_m: float = 0.005,
+    field_downsample: int = 4,
+) -> np.ndarray:
+    """GIGA's "dex" depth noise (from Dex-Net) on a clean (H, W) z-depth map [m].
+
+    1. The whole image is multiplied by one draw of Gamma(``gamma_shape``, ``gamma_scale``)
+       (mean 1, std about 0.032 at the defaults): a global depth-scale error.
+    2. With probability ``field_probability``, a smooth additive field is added: Gaussian
+       noise of std ``field_sigma_m`` on a grid of (H / ``field_downsample``,
+       W / ``field_downsample``) samples, resized up to (H, W) bilinearly.
+
+    Pixels without a return (depth <= 0) stay 0. Draws from ``rng`` in a fixed order (gamma,
+    coin, field), so the result is deterministic per seed.
+
+    Returns:
+        The noisy (H, W) float32 depth.
+    """
+    depth = np.asarray(depth_m, dtype=np.float64)
+    if depth.ndim != 2:
+        raise ValueError(f"depth: expected shape (H, W), found {depth.shape}")
+    valid = depth > 0
+    noisy = depth * rng.gamma(gamma_shape, gamma_scale)
+    if rng.random() < field_probability:
+        H, W = depth.shape
+        h, w = max(1, H // field_downsample), max(1, W // field_downsample)
+        coarse = rng.normal(0.0, field_sigma_m, size=(h, w))
+        fine = ndimage.zoom(coarse, (H / h, W / w), order=1, mode="nearest", grid_mode=True)
+        noisy = noisy + fine[:H, :W]
+    noisy[~valid] = 0.0
+    return noisy.astype(np.float32)
+
+
+__all__.append("apply_dex_noise")
