@@ -13,9 +13,9 @@ Everything is planned before the arm moves: an unreachable pre-grasp or approach
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -26,7 +26,7 @@ from .robot_description import HOME_QPOS_RAD
 from .simulation import CellSimulation
 from .trajectory import CartesianPathError, JointLimits, JointTrajectory, plan_cartesian_line, plan_joint_motion
 
-__all__ = ["FAILURE_REASONS", "ExecutionConfig", "ExecutionResult", "GraspExecutor"]
+__all__ = ["FAILURE_REASONS", "ExecutionConfig", "ExecutionResult", "GraspExecutor", "close_fingers"]
 
 #: Every failure reason an attempt can report.
 FAILURE_REASONS = (
@@ -131,6 +131,32 @@ class ExecutionResult:
     sim_steps: int = 0
     wall_time_s: float = 0.0
 
+
+
+def close_fingers(sim, step: Callable[[], None], close_speed_m_s: float, squeeze_time_s: float) -> None:
+    """The Franka Hand's closing, for every robot that carries it (arm or free-floating hand).
+
+    Shrinks the opening at ``close_speed_m_s`` until a finger lags its target by more than
+    1 mm (a pad is blocked by an object) or the target reaches 0, then squeezes with the force
+    limit for ``squeeze_time_s``.
+
+    Args:
+        sim: Has ``finger_opening_m`` [m], ``set_finger_target(half_opening_m)`` and ``model``.
+        step: Advances the simulation by one physics step (and records, if the caller does).
+        close_speed_m_s: Closing speed of the opening [m/s].
+        squeeze_time_s: Squeeze duration [s].
+    """
+    target = sim.finger_opening_m / 2.0
+    per_step = 0.5 * close_speed_m_s * sim.model.opt.timestep  # per finger
+    while target > 0.0:
+        target -= per_step
+        sim.set_finger_target(target)
+        step()
+        if sim.finger_opening_m / 2.0 - target > _BLOCKED_LAG_M:
+            break
+    sim.set_finger_target(-0.01)
+    for _ in range(int(round(squeeze_time_s / sim.model.opt.timestep))):
+        step()
 
 class GraspExecutor:
     """Turns a :class:`Grasp` into robot motion in a :class:`CellSimulation`.
@@ -318,19 +344,7 @@ class GraspExecutor:
         return False
 
     def _close(self) -> None:
-        """Close at ``close_speed_m_s`` until the fingers lag their target (a pad is blocked) or
-        meet, then squeeze with the force limit for ``squeeze_time_s``."""
-        cfg, sim = self.config, self._sim
-        target = sim.finger_opening_m / 2.0
-        step = 0.5 * cfg.close_speed_m_s * sim.model.opt.timestep  # per finger
-        while target > 0.0:
-            target -= step
-            sim.set_finger_target(target)
-            self._step()
-            if sim.finger_opening_m / 2.0 - target > _BLOCKED_LAG_M:
-                break
-        sim.set_finger_target(-0.01)
-        self._hold(cfg.squeeze_time_s)
+        close_fingers(self._sim, self._step, self.config.close_speed_m_s, self.config.squeeze_time_s)
 
     def _hold(self, duration_s: float) -> None:
         for _ in range(int(round(duration_s / self._sim.model.opt.timestep))):

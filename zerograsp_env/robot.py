@@ -38,6 +38,8 @@ __all__ = [
     "ROBOT_COLLISION_GROUP",
     "VISUAL_GROUP",
     "build_robot_spec",
+    "configure_panda_hand",
+    "set_physics_options",
 ]
 
 # MuJoCo Menagerie's Panda position-servo gains, per joint 1..7.
@@ -63,12 +65,50 @@ def build_robot_spec() -> mujoco.MjSpec:
     """
     spec = mujoco.MjSpec.from_file(str(mujoco_ready_urdf()))
     spec.modelname = "panda"
+    set_physics_options(spec)
+
+    for name in ARM_JOINT_NAMES:
+        joint = spec.joint(name)
+        joint.armature = 0.1
+        joint.damping = np.array([1.0, 0.0, 0.0]) if np.ndim(joint.damping) else 1.0
+    for i, name in enumerate(ARM_JOINT_NAMES):
+        act = spec.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        act.set_to_position(kp=ARM_KP[i], kv=ARM_KV[i])
+        act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        act.forcerange = np.array([-ARM_FORCE_LIMIT_NM[i], ARM_FORCE_LIMIT_NM[i]])
+        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        act.ctrlrange = spec.joint(name).range
+
+    configure_panda_hand(spec)
+
+    half_open = MAX_OPENING_M / 2.0
+    spec.add_key(
+        name="home",
+        qpos=np.concatenate([HOME_QPOS_RAD, [half_open, half_open]]),
+        ctrl=np.concatenate([HOME_QPOS_RAD, [half_open]]),
+    )
+    return spec
+
+
+def set_physics_options(spec: mujoco.MjSpec) -> None:
+    """Timestep, integrator and friction cone of every model holding the Panda hand."""
     spec.option.timestep = 0.002
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     # Elliptic cones + impratio 10 keep grasped objects from creeping out (REFERENCE.md).
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.option.impratio = 10.0
 
+
+def configure_panda_hand(spec: mujoco.MjSpec) -> None:
+    """Turn the URDF's Franka Hand in ``spec`` into the simulated hand (shared by the arm of
+    :func:`build_robot_spec` and the free-floating hand of :mod:`zerograsp_env.hand_robot`).
+
+    Expects the URDF bodies ``panda_hand``, ``panda_hand_tcp``, ``panda_leftfinger`` and
+    ``panda_rightfinger`` with the finger joints and their mimic coupling. Sets gravity
+    compensation on every ``panda_*`` body, the collision / visual groups, the rubber pads,
+    the finger inertia, the coupling, the force-limited finger actuator (added after any
+    actuator already in ``spec``) and the ``tcp`` site.
+    """
     for body in spec.bodies:
         if body.name.startswith("panda_"):
             body.gravcomp = 1.0
@@ -85,18 +125,6 @@ def build_robot_spec() -> mujoco.MjSpec:
         pad.priority = 1  # pad friction wins over the object's
         pad.solref = np.array([0.004, 1.0])  # stiff rubber: little penetration at 70 N
         pad.name = f"{finger}_pad"
-
-    for name in ARM_JOINT_NAMES:
-        joint = spec.joint(name)
-        joint.armature = 0.1
-        joint.damping = np.array([1.0, 0.0, 0.0]) if np.ndim(joint.damping) else 1.0
-    for i, name in enumerate(ARM_JOINT_NAMES):
-        act = spec.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
-        act.set_to_position(kp=ARM_KP[i], kv=ARM_KV[i])
-        act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
-        act.forcerange = np.array([-ARM_FORCE_LIMIT_NM[i], ARM_FORCE_LIMIT_NM[i]])
-        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
-        act.ctrlrange = spec.joint(name).range
 
     j1, j2 = FINGER_JOINT_NAMES
     for name in FINGER_JOINT_NAMES:
@@ -127,14 +155,6 @@ def build_robot_spec() -> mujoco.MjSpec:
 
     tcp_body = spec.body(TCP_FRAME)
     tcp_body.add_site(name="tcp", size=[0.004, 0.0, 0.0], rgba=[1, 0, 0, 0.0], group=4)
-
-    half_open = MAX_OPENING_M / 2.0
-    spec.add_key(
-        name="home",
-        qpos=np.concatenate([HOME_QPOS_RAD, [half_open, half_open]]),
-        ctrl=np.concatenate([HOME_QPOS_RAD, [half_open]]),
-    )
-    return spec
 
 
 def _pad_geom(body: mujoco.MjsBody) -> mujoco.MjsGeom:
