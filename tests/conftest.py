@@ -43,6 +43,7 @@ def rng():
 def _tiny_data_config():
     from policy.data.generate import GenerateConfig
     from policy.data.library import LibraryConfig
+    from policy.data.object_labels import ObjectLabelConfig
     from policy.data.object_store import ObjectStoreConfig
     from policy.data.scenes import SceneConfig
 
@@ -50,7 +51,9 @@ def _tiny_data_config():
         seed=1,
         library=LibraryConfig(num_objects=44, families=("box", "can", "bottle", "composite")),
         scene=SceneConfig(objects_range=(3, 4), views=1, width=320, height=240),
-        objects=ObjectStoreConfig(max_validated=24),
+        # fewer grasp seeds than the default 256: the candidate
+        # collision filter dominates the suite's time
+        objects=ObjectStoreConfig(labels=ObjectLabelConfig(grasp_points=96), max_validated=24),
         scenes_per_shard=2,
     )
 

@@ -45,7 +45,9 @@ def builtins(private_cache) -> dict[str, ObjectAsset]:
 
 
 @pytest.fixture(scope="module")
-def metric_assets(private_cache) -> dict[str, ObjectAsset]:
+def metric_assets() -> dict[str, ObjectAsset]:
+    """The shipped metric objects, decomposed into the user cache (shared with the evaluation
+    tests that run on them, so CoACD runs once per machine)."""
     return {p.stem: load_object_asset(p) for p in find_mesh_files(METRIC_DIR)}
 
 
