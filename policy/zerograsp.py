@@ -256,10 +256,12 @@ class ZeroGraspPolicy:
         obj_or_high = (seg[depth > 0] > 0) | (observed[:, 2] > cfg.table_height_m + 0.01)
         observed = observed[obj_or_high]
 
+        depth_obstacles = voxel_downsample(observed, cfg.depth_voxel_m)[0] if cfg.collision == "depth" else None
+
         def check_arrays(positions_m, rotations, widths_m, shapes: list[np.ndarray], backoffs_m=(0.0,)):
             """Hand boxes (opened by the executor's margin) against ``shapes`` + observed points."""
-            if cfg.collision == "depth":
-                obstacles, _ = voxel_downsample(observed, cfg.depth_voxel_m)
+            if depth_obstacles is not None:
+                obstacles = depth_obstacles
             else:
                 obstacles = np.concatenate([*shapes, observed[:: cfg.observed_stride]])
             return deepest_free_backoff(

@@ -114,10 +114,17 @@ def check_policy_name(name: str) -> None:
 
     Does not import anything for installed names (cheap); a spec is imported to be checked.
     """
+    _find_factory(name, load=False)
+
+
+def _find_factory(name: str, load: bool):
+    """The factory of ``name`` (a spec is always imported; an installed name only with ``load``)."""
     if ":" in name:
-        _load_spec(name)
-    elif name not in _entry_points():
-        raise ZeroGraspError(f"unknown policy {name!r}; available: {', '.join(policy_names())} (or module:Class)")
+        return _load_spec(name)
+    installed = _entry_points()
+    if name not in installed:
+        raise ZeroGraspError(f"unknown policy {name!r}; available: {', '.join(sorted(installed))} (or module:Class)")
+    return installed[name].load() if load else None
 
 
 def make_policy(name: str) -> Policy:
@@ -127,8 +134,7 @@ def make_policy(name: str) -> Policy:
         ZeroGraspError: Unknown name (the message lists the installed ones), a spec that does
             not import, or an object that is not a policy.
     """
-    check_policy_name(name)
-    factory = _load_spec(name) if ":" in name else _entry_points()[name].load()
+    factory = _find_factory(name, load=True)
     policy = factory()
     if not isinstance(policy, Policy):
         raise ZeroGraspError(f"policy {name!r}: {factory!r}() returned {type(policy).__name__}, "

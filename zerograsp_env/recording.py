@@ -50,12 +50,11 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from .drawing import PALETTE, geom_rgba, geom_signature, geom_trimesh, gripper_line_strips, quat_xyzw
+from .drawing import PALETTE, geom_rgba, geom_signature, geom_trimesh, quat_xyzw
 from .policies import PolicyOutput
-from .recording_attempt import MAX_GRASPS, MAX_POINTS, log_camera, log_grasps, log_points, log_policy_state
+from .recording_attempt import log_camera, log_grasps, log_points, log_policy_state
 
-# gripper_line_strips, MAX_POINTS and MAX_GRASPS are re-exported (their old home).
-__all__ = ["TrialRecorder", "gripper_line_strips", "VISUAL_GROUPS", "MAX_POINTS", "MAX_GRASPS"]
+__all__ = ["TrialRecorder", "VISUAL_GROUPS"]
 
 #: Geom groups drawn (MuJoCo's viewer default: 0-2; the cell's collision geoms are group 3).
 VISUAL_GROUPS = (0, 1, 2)
