@@ -174,7 +174,7 @@ class GeometricPolicy:
         t3 = time.perf_counter()
         index, chosen, unreachable = self._reach.first_reachable(
             [g for g, _ in survivors], qpos[:7], cfg.max_ik_checks, cfg.max_line_checks,
-            twin_free=lambda g: self._hand_free(g, obstacles))
+            twin_free=lambda g: self._hand_free(g, obstacles), robot=obs.get("robot", "panda"))
         chosen_label = None if index is None else survivors[index][1]
         rejected["ik_unreachable"] += unreachable[: cfg.num_rejected_out]
         if unreachable:

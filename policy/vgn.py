@@ -22,8 +22,9 @@ Stages (the network itself is :mod:`policy.vgn_network`):
 4. :class:`VGNPolicy`: the workspace cube on the pick area (origin (0.37, -0.15, -0.05) m, so
    the table lies 5 cm above the cube's floor as in VGN's scenes), grasps best first by
    quality, the first one the executor can plan
-   (:meth:`~zerograsp_env.reachability.ReachabilityChecker.first_reachable`), else
-   :func:`~zerograsp_env.policies.fallback_grasp`.
+   (:meth:`~zerograsp_env.reachability.ReachabilityChecker.first_reachable`), else no grasp
+   (as VGN: the clutter-removal round then ends; ``zerograsp-evaluate`` tries
+   :func:`~zerograsp_env.policies.fallback_grasp` instead).
 
 VGN's own simulation approaches with the hand fully open; so does this policy by default
 (the predicted width is kept in ``debug["widths_m"]``).
@@ -44,7 +45,7 @@ from scipy.spatial.transform import Rotation
 from zerograsp_env.camera import project_points, transform_points
 from zerograsp_env.grasp import Grasp
 from zerograsp_env.hand import MAX_OPENING_M
-from zerograsp_env.policies import PolicyOutput, fallback_grasp
+from zerograsp_env.policies import PolicyOutput
 from zerograsp_env.reachability import ReachabilityChecker
 
 from .vgn_network import RESOLUTION, VGNNetwork, load_vgn, resolve_weights_path
@@ -286,10 +287,10 @@ class VGNPolicy:
         """Choose a grasp from an observation of ``ZeroGraspPick-v0``.
 
         Reads ``depth`` (H, W) [m], ``intrinsics``, ``cam_to_world`` and ``robot_qpos`` (and
-        ``segmentation`` for the fallback only).
+        ``robot`` when present).
 
         Returns:
-            The first reachable VGN grasp (or the fallback grasp, ``debug["fallback"]``), the
+            The first reachable VGN grasp (None when there is none), the
             grasps best first, the unreachable ones, and the TSDF surface voxels (N, 3) [m].
         """
         cfg = self.config
@@ -314,10 +315,7 @@ class VGNPolicy:
         ]
         t3 = time.perf_counter()
         index, chosen, unreachable = self._reach.first_reachable(grasps, qpos[:7], cfg.max_ik_checks,
-                                                                 cfg.max_full_checks)
-        fallback = chosen is None
-        if fallback:
-            chosen = fallback_grasp(obs)
+                                                                 cfg.max_full_checks, robot=obs.get("robot", "panda"))
         t4 = time.perf_counter()
         return PolicyOutput(
             grasp=chosen,
@@ -331,6 +329,5 @@ class VGNPolicy:
                 "chosen_index": index,
                 "qualities": det.quality[: cfg.num_candidates_out].tolist(),
                 "widths_m": widths_m[: cfg.num_candidates_out].tolist(),
-                "fallback": fallback,
             },
         )

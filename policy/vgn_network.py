@@ -110,7 +110,8 @@ def resolve_weights_path(path: str | os.PathLike | None = None) -> Path:
         ZeroGraspError: Neither is set, or the file does not exist (the message names both
             ways of giving it).
     """
-    how = f"pass weights_path=... to VGNPolicy or set the environment variable {WEIGHTS_ENV_VAR}"
+    how = (f"pass weights_path=... to VGNPolicy, set the environment variable {WEIGHTS_ENV_VAR}, or give "
+           "--vgn-weights PATH to zerograsp-clutter-removal")
     source = "weights_path"
     if path is None or str(path) == "":
         path = os.environ.get(WEIGHTS_ENV_VAR) or None

@@ -342,7 +342,8 @@ class ZeroGraspPolicy:
         if len(qpos) < 7:
             raise ValueError(f"robot_qpos: expected shape (9,), found {qpos.shape}")
         index, chosen, unreachable = self._reach.first_reachable(
-            pred.grasps, qpos[:7], cfg.max_ik_checks, cfg.max_line_checks, twin_free=pred.twin_free)
+            pred.grasps, qpos[:7], cfg.max_ik_checks, cfg.max_line_checks, twin_free=pred.twin_free,
+            robot=obs.get("robot", "panda"))
         chosen_label = None if index is None else int(pred.labels[index])
         pred.timings["ik_s"] = time.perf_counter() - t0
         fallback = chosen is None

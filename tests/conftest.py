@@ -13,6 +13,25 @@ import zerograsp_env  # noqa: E402,F401  (registers the env, loads pinocchio fir
 
 
 @pytest.fixture(scope="session")
+def ray_session():
+    """One local Ray for every test of the Ray backend (its start is the slow part).
+
+    Its workers get the tests folder on their path (for ``module:attr`` test policies) and the
+    headless rendering settings.
+    """
+    import sys
+    from pathlib import Path
+
+    ray = pytest.importorskip("ray")
+    path = os.pathsep.join([str(Path(__file__).resolve().parent), *[p for p in sys.path if p]])
+    env_vars = {"PYTHONPATH": path, "MUJOCO_GL": os.environ["MUJOCO_GL"],
+                "PYOPENGL_PLATFORM": os.environ["PYOPENGL_PLATFORM"]}
+    ray.init(num_cpus=2, log_to_driver=False, include_dashboard=False, runtime_env={"env_vars": env_vars})
+    yield ray
+    ray.shutdown()
+
+
+@pytest.fixture(scope="session")
 def ik():
     from zerograsp_env.ik import PandaIK
 

@@ -67,16 +67,17 @@ def packs(candidates):
 # ----------------------------------------------------------------------------- workspace
 def test_workspace_frame_and_containment():
     assert WS.size_m == pytest.approx(0.30)
-    assert np.allclose(WS.origin, [0.37, -0.15, 0.0])
-    assert WS.table_height_m == 0.0
+    assert np.allclose(WS.origin, [0.37, -0.15, -0.05])  # VGN / GIGA: the table one finger depth up the cube
+    assert WS.table_height_m == pytest.approx(0.05)
     p = np.array([[0.15, 0.15, 0.10], [0.0, 0.0, 0.0]])
-    assert np.allclose(WS.to_world(p), [[0.52, 0.0, 0.10], [0.37, -0.15, 0.0]])
+    assert np.allclose(WS.to_world(p), [[0.52, 0.0, 0.05], [0.37, -0.15, -0.05]])
     assert np.allclose(WS.to_workspace(WS.to_world(p)), p)
     assert np.allclose(WS.T_world_workspace[:3, 3], WS.origin) and np.allclose(WS.T_world_workspace[:3, :3], np.eye(3))
     T = np.eye(4)
     T[:3, 3] = [0.52, 0.0, 0.1]
-    assert np.allclose(WS.pose_to_workspace(T)[:3, 3], [0.15, 0.15, 0.1])
-    assert WS.contains([0.52, 0.0, 0.05]) and WS.contains([0.669, 0.149, 0.299])
+    assert np.allclose(WS.pose_to_workspace(T)[:3, 3], [0.15, 0.15, 0.15])
+    assert WS.contains([0.52, 0.0, 0.05]) and WS.contains([0.669, 0.149, 0.249])
+    assert not WS.contains([0.52, 0.0, 0.26])
     assert not WS.contains([0.69, 0.0, 0.05]) and not WS.contains([0.52, -0.16, 0.05])
     assert WS.contains([0.69, 0.0, 0.05], margin_m=0.03)
 
@@ -203,7 +204,7 @@ def test_packed_fewer_objects_when_crowded(candidates):
 # ----------------------------------------------------------------------------- camera
 def test_giga_side_camera_pose_and_intrinsics():
     cam = giga_side_camera(WS)
-    target = np.array([0.52, 0.0, 0.10])
+    target = np.array([0.52, 0.0, 0.05])  # 0.10 m up the cube = 5 cm above the table
     eye = np.array(cam.position_world_m)
     assert np.allclose(cam.target_world_m, target)
     offset = eye - target
@@ -231,8 +232,9 @@ def test_giga_side_camera_renders_looking_at_the_workspace_point():
     finally:
         renderer.close()
     assert depth.shape == (480, 640)
-    # The optical axis descends 0.3 m per 0.6 m: it meets the table (z = 0) 0.8 m from the camera.
-    assert float(np.median(depth[238:242, 318:322])) == pytest.approx(0.8, abs=0.005)
+    # The optical axis descends 0.3 m per 0.6 m from 0.35 m: it meets the table (z = 0) 0.7 m
+    # from the camera.
+    assert float(np.median(depth[238:242, 318:322])) == pytest.approx(0.7, abs=0.005)
 
 
 # ----------------------------------------------------------------------------- dex noise

@@ -242,7 +242,7 @@ def test_every_shared_setting_reaches_each_evaluation(tmp_path, monkeypatch):
     monkeypatch.setattr(compare_mod, "evaluate", fake_evaluate)
     cfg = CompareConfig(policies=("geometric", "oracle"), objects="builtin", scenes=2, seed=7, workers=2, threads=3,
                         objects_per_scene=(1, 2), max_attempts=2, depth_noise=True, width=200, height=100,
-                        out=str(tmp_path))
+                        robot="hand", out=str(tmp_path))
     compare(cfg, progress=False)
     assert [c.policy for c in seen] == ["geometric", "oracle"]
     for ecfg in seen:

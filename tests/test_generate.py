@@ -165,8 +165,7 @@ def test_resuming_with_other_settings_is_refused(dataset, tiny_data_config):
         generate(root, 4, "train", other, progress=False)
 
 
-def test_ray_backend_gives_the_same_data(dataset, tmp_path, tiny_data_config):
-    pytest.importorskip("ray")
+def test_ray_backend_gives_the_same_data(dataset, tmp_path, tiny_data_config, ray_session):
     root, _ = dataset
     recomputed = _copy_object_records_but(root, tmp_path, tiny_data_config, scenes=2, recompute=1)
     stats = generate(tmp_path, 2, "train", tiny_data_config, workers=2, backend="ray", progress=False)

@@ -7,7 +7,7 @@ import trimesh
 
 from zerograsp_env.grasp import Grasp
 from zerograsp_env.hand import MAX_OPENING_M
-from zerograsp_env.hand_execution import FloatingHandExecutor, FloatingHandSimulation
+from zerograsp_env.hand_execution import FloatingHandConfig, FloatingHandExecutor, FloatingHandSimulation
 from zerograsp_env.hand_robot import DRIVE_JOINT_NAMES, build_floating_hand_spec
 from zerograsp_env.objects import ObjectAsset
 from zerograsp_env.robot import FINGER_ACTUATOR, MAX_FINGER_FORCE_N, build_robot_spec
@@ -46,14 +46,14 @@ def _tilted_grasp(position, tilt_deg: float, width: float = BOX_M) -> Grasp:
     return Grasp(np.array(position, dtype=float), np.column_stack([x, y, np.cross(x, y)]), width)
 
 
-def _run(grasp: Grasp, second_box=FAR):
+def _run(grasp: Grasp, second_box=FAR, config: FloatingHandConfig = FloatingHandConfig()):
     """Fresh scene: box 0 at the origin on the table, box 1 at ``second_box``; run ``grasp``."""
     sim = FloatingHandSimulation([_box_asset("a"), _box_asset("b")])
     sim.set_object_pose(0, [0.0, 0.0, BOX_M / 2], [1, 0, 0, 0])
     sim.set_object_pose(1, second_box, [1, 0, 0, 0])
     sim.step(100)  # settle on the table
     start = [sim.object_position(i) for i in range(2)]
-    result = FloatingHandExecutor().execute(sim, grasp)
+    result = FloatingHandExecutor(config).execute(sim, grasp)
     return sim, result, start
 
 
@@ -139,9 +139,10 @@ def test_top_down_grasp_lifts_the_box(top_down_success):
     np.testing.assert_allclose(result.retreat_direction, [0, 0, 1], atol=1e-12)
 
 
-def test_approach_into_a_second_box_aborts(top_down_success):
+def test_approach_into_a_second_box_aborts_without_allow_contact(top_down_success):
     # box 1 stands beside box 0, under the left finger's path (the fingers open to 6 cm)
-    sim, result, start = _run(_tilted_grasp([0.0, 0.0, BOX_M / 2], 0.0), second_box=(0.0, 0.072, BOX_M / 2))
+    sim, result, start = _run(_tilted_grasp([0.0, 0.0, BOX_M / 2], 0.0), second_box=(0.0, 0.072, BOX_M / 2),
+                              config=FloatingHandConfig(allow_contact=False))
     assert not result.success and result.failure_reason == "collision"
     assert not result.reached_grasp and result.grasped_object is None
     assert result.collision_geoms[0].startswith("panda_leftfinger")
@@ -151,6 +152,16 @@ def test_approach_into_a_second_box_aborts(top_down_success):
     assert np.linalg.norm(sim.object_position(1) - start[1]) < 0.003
     assert np.linalg.norm(sim.object_position(0) - start[0]) < 0.003
     assert result.sim_steps < top_down_success[1].sim_steps
+
+
+def test_contact_on_the_approach_stops_the_hand_which_closes_there():
+    # the benchmark's rule (allow_contact, the default): the same approach stops on box 1 and
+    # the fingers close there, higher up box 0 than planned
+    sim, result, start = _run(_tilted_grasp([0.0, 0.0, BOX_M / 2], 0.0), second_box=(0.0, 0.072, BOX_M / 2))
+    assert not result.reached_grasp and result.collision_geoms[1].startswith("object_1")
+    assert result.failure_reason is None and result.success and result.grasped_object == 0
+    assert sim.object_position(0)[2] - start[0][2] > 0.08  # box 0 came up with the retreat
+    assert np.linalg.norm(sim.object_position(1) - start[1]) < 0.003
 
 
 def test_contact_at_the_pregrasp_is_a_collision():

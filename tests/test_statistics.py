@@ -112,3 +112,22 @@ def test_confidence_level_orders_the_intervals():
     narrow = bootstrap_ci(clusters, confidence=0.5, resamples=R)
     wide = bootstrap_ci(clusters, confidence=0.99, resamples=R)
     assert wide.low <= narrow.low <= narrow.estimate <= narrow.high <= wide.high
+
+
+def test_paired_ratio_bootstrap_with_different_denominators():
+    from zerograsp_env.evaluation.statistics import paired_ratio_bootstrap
+
+    # a: 3 of 4 grasps succeed, b: 2 of 5; a round without a grasp (count 0) is allowed
+    a_s, a_c = [1, 2, 0, 0], [1, 2, 1, 0]
+    b_s, b_c = [0, 1, 1, 0], [1, 2, 1, 1]
+    d = paired_ratio_bootstrap(a_s, a_c, b_s, b_c, resamples=2000, seed=1)
+    assert d.estimate == pytest.approx(3 / 4 - 2 / 5)
+    assert d.low <= d.estimate <= d.high and 0.0 < d.p_value <= 1.0 and d.clusters == 4 and d.count == 4
+    same = paired_ratio_bootstrap(a_s, a_c, a_s, a_c, resamples=500)
+    assert same.estimate == 0.0 and same.p_value == 1.0 and same.low == same.high == 0.0
+    big = paired_ratio_bootstrap([9] * 30, [10] * 30, [1] * 30, [10] * 30, resamples=500)
+    assert big.p_value < 0.01 and big.low == pytest.approx(0.8)
+    with pytest.raises(ValueError):
+        paired_ratio_bootstrap([1], [1], [1, 2], [1, 2])
+    with pytest.raises(ValueError):
+        paired_ratio_bootstrap([0, 0], [0, 0], [1, 1], [1, 1])

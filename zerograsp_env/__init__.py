@@ -1,6 +1,7 @@
 """ZeroGrasp-Sim pick cell: a MuJoCo Franka Panda picking objects from clutter.
 
-Importing the package registers the gymnasium env ``ZeroGraspPick-v0``::
+Importing the package registers the gymnasium envs ``ZeroGraspPick-v0`` and
+``ZeroGraspClutterRemoval-v0`` (the VGN / GIGA clutter-removal benchmark)::
 
     import gymnasium as gym
     import zerograsp_env  # noqa: F401
@@ -14,7 +15,9 @@ This package is the bottom layer and imports no policy. One module per stage:
   :mod:`.builtin_objects`, :mod:`.object_pool`, :mod:`.clutter`, :mod:`.camera`;
 * execution: :mod:`.simulation`, :mod:`.ik`, :mod:`.trajectory`, :mod:`.executor`,
   :mod:`.reachability`, :mod:`.grasp` (action and GraspNet conventions);
-* the env: :mod:`.protocol` (the paper's robot protocol), :mod:`.pick_v0`;
+* the envs: :mod:`.protocol` (the paper's robot protocol and the clutter-removal round),
+  :mod:`.pick_v0`, :mod:`.clutter_removal_v0` (+ :mod:`.clutter_removal_scenes`, :mod:`.hand_robot`,
+  :mod:`.hand_execution`, :mod:`.urdf_objects`);
 * the policy interface: :mod:`.policies` (Policy, PolicyOutput, the entry-point registry);
 * recordings: :mod:`.recording`, :mod:`.recording_attempt`, :mod:`.drawing`;
 * shared tools: :mod:`.cache` (content-hash cache, atomic writes), :mod:`.parallel` (the task
@@ -32,6 +35,11 @@ register(
     id="ZeroGraspPick-v0",
     entry_point="zerograsp_env.pick_v0:ZeroGraspPickEnv",
     max_episode_steps=40,
+)
+register(
+    id="ZeroGraspClutterRemoval-v0",
+    entry_point="zerograsp_env.clutter_removal_v0:ZeroGraspClutterRemovalEnv",
+    max_episode_steps=20,
 )
 
 __all__: list[str] = []

@@ -82,12 +82,15 @@ class ClutterRemovalWorkspace:
 
     Attributes:
         origin_world_m: (x, y, z) of the cube's lower corner in the world frame [m]. Default
-            (0.37, -0.15, 0.0): the cube spans x 0.37..0.67, y -0.15..0.15 (centred on the pick
-            area at (0.52, 0)) and z 0..0.30 from the table top (z = 0). Its axes are the world's.
+            (0.37, -0.15, -0.05): the cube spans x 0.37..0.67, y -0.15..0.15 (centred on the
+            pick area at (0.52, 0)) and z -0.05..0.25, so the table top (world z = 0) lies one
+            finger depth (0.05 m) above the cube's floor, as in VGN / GIGA (their table plane
+            is at z = finger depth of the workspace; GIGA's camera target, 0.10 m up the cube,
+            is then 5 cm above the table). Its axes are the world's.
         size_m: Edge length of the cube [m] (6 x the Panda finger depth of 0.05 m).
     """
 
-    origin_world_m: tuple[float, float, float] = (0.37, -0.15, 0.0)
+    origin_world_m: tuple[float, float, float] = (0.37, -0.15, -0.05)
     size_m: float = 0.30
 
     @property
@@ -97,7 +100,7 @@ class ClutterRemovalWorkspace:
 
     @property
     def table_height_m(self) -> float:
-        """Height of the table top in the workspace frame [m] (0: the cube stands on it)."""
+        """Height of the table top in the workspace frame [m] (0.05 by default)."""
         return 0.0 - float(self.origin_world_m[2])
 
     @property
@@ -565,7 +568,7 @@ def place_clutter_scene(sim: CellSimulation, scene: ClutterScene) -> None:
 
 #: Default azimuth of GIGA's side view: -90 deg about the workspace's vertical axis (azimuth
 #: measured from +x towards +y, as VGN's ``camera_on_sphere``), i.e. the camera stands on the
-#: workspace's -y side, at (0.52, -0.52, 0.40) m in the world, looking along +y and down. The
+#: workspace's -y side, at (0.52, -0.52, 0.35) m in the world, looking along +y and down. The
 #: robot (base at the world origin, hand at ``home`` near (0.14, -0.35, 0.43) m) stays outside
 #: this view; the drop bin at (0.2, 0.52) m is in its upper left.
 GIGA_SIDE_AZIMUTH_RAD = -math.pi / 2.0

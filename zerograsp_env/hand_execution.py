@@ -6,8 +6,11 @@ Protocol (VGN / GIGA, REFERENCE.md "Clutter-removal benchmark"), with the arm's 
    fingers open to ``width + open_margin`` (one reset of the drive joints, as VGN does); any
    contact of the hand there is a ``collision`` failure;
 2. move the TCP along the approach to the grasp in servo steps (the drive's servos track a
-   straight line at ``approach_speed_m_s``); any contact of the hand or fingers with anything
-   before the grasp is reached aborts with ``collision`` (the hand stops where it is);
+   straight line at ``approach_speed_m_s``); the first contact of the hand or fingers with
+   anything stops the motion where it is (VGN's ``move_tcp_xyz(..., abort_on_contact=True)``).
+   With ``allow_contact`` (default, as VGN's and GIGA's clutter-removal experiments call
+   ``execute_grasp(grasp, allow_contact=True)``) the grasp goes on from there; without it
+   (VGN's data generation) the attempt fails with ``collision``;
 3. close at the arm's closing speed until a pad is blocked, then squeeze for the arm's
    squeeze time with the arm's 70 N force limit (:class:`~zerograsp_env.executor.ExecutionConfig`
    ``close_speed_m_s`` / ``squeeze_time_s``, the same finger actuator);
@@ -29,15 +32,13 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from .errors import PhysicsError
 from .executor import ExecutionConfig, close_fingers
 from .grasp import Grasp
 from .hand import MAX_OPENING_M
 from .hand_robot import DRIVE_JOINT_NAMES, DRIVE_KP, DRIVE_KV, build_hand_scene_spec, drive_qpos_from_tcp_pose
 from .objects import ObjectAsset
-from .robot import FINGER_ACTUATOR
-from .robot_description import FINGER_JOINT_NAMES
-from .scene import TABLE_GEOM, object_body_name
+from .scene import CellLayout
+from .simulation import SimulationBase
 
 __all__ = [
     "HAND_FAILURE_REASONS",
@@ -53,38 +54,25 @@ _FINGER_BODIES = ("panda_leftfinger", "panda_rightfinger")
 _PARK_TCP_M = np.array([0.0, 0.0, 2.0])
 
 
-class FloatingHandSimulation:
-    """Compiled minimal scene (:func:`~zerograsp_env.hand_robot.build_hand_scene_spec`) + state.
+class FloatingHandSimulation(SimulationBase):
+    """The cell around the floating hand (:func:`~zerograsp_env.hand_robot.build_hand_scene_spec`),
+    compiled, + state. Objects, pads, stepping and snapshots are the arm cell's
+    (:class:`~zerograsp_env.simulation.SimulationBase`).
 
     Args:
         objects: Assets (index i -> body ``object_i``).
+        layout: Cell geometry and camera.
     """
 
-    def __init__(self, objects: list[ObjectAsset]):
-        self.objects = list(objects)
-        self.model = build_hand_scene_spec(self.objects).compile()
-        self.data = mujoco.MjData(self.model)
+    def __init__(self, objects: list[ObjectAsset], layout: CellLayout = CellLayout()):
+        super().__init__(layout, objects, build_hand_scene_spec(list(objects), layout))
         m = self.model
         self.drive_qpos_adr = np.array([m.jnt_qposadr[m.joint(n).id] for n in DRIVE_JOINT_NAMES])
         self.drive_dof_adr = np.array([m.jnt_dofadr[m.joint(n).id] for n in DRIVE_JOINT_NAMES])
         self.drive_actuators = np.array([m.actuator(n).id for n in DRIVE_JOINT_NAMES])
-        self.finger_qpos_adr = np.array([m.jnt_qposadr[m.joint(n).id] for n in FINGER_JOINT_NAMES])
-        self.finger_dof_adr = np.array([m.jnt_dofadr[m.joint(n).id] for n in FINGER_JOINT_NAMES])
-        self.finger_actuator = m.actuator(FINGER_ACTUATOR).id
-        self.table_geom = m.geom(TABLE_GEOM).id
-        self.pad_geoms = {m.geom("panda_leftfinger_pad").id, m.geom("panda_rightfinger_pad").id}
-        hand_bodies = {b for b in range(m.nbody) if m.body(b).name.startswith("panda_")}
         finger_bodies = {m.body(n).id for n in _FINGER_BODIES}
-        self.hand_geoms = {g for g in range(m.ngeom) if m.geom_bodyid[g] in hand_bodies}
+        self.hand_geoms = {g for g in range(m.ngeom) if m.geom_bodyid[g] in self.robot_body_ids}
         self.finger_geoms = {g for g in range(m.ngeom) if m.geom_bodyid[g] in finger_bodies}
-        self.geom_to_object = np.full(m.ngeom, -1, dtype=np.int32)
-        self._object_qpos_adr, self._object_body = [], []
-        for i in range(len(self.objects)):
-            body = m.body(object_body_name(i)).id
-            jnt = m.joint(f"{object_body_name(i)}_joint").id
-            self._object_body.append(body)
-            self._object_qpos_adr.append(int(m.jnt_qposadr[jnt]))
-            self.geom_to_object[m.geom_bodyid == body] = i
         mujoco.mj_resetDataKeyframe(m, self.data, m.key("open").id)
         self.park_hand()
 
@@ -116,27 +104,10 @@ class FloatingHandSimulation:
             ctrl = ctrl + (DRIVE_KV / DRIVE_KP) * np.asarray(qd_drive, dtype=float)
         self.data.ctrl[self.drive_actuators] = ctrl
 
-    def set_finger_target(self, half_opening_m: float) -> None:
-        """Finger servo target: half the pad distance [m]; negative squeezes at full force."""
-        self.data.ctrl[self.finger_actuator] = half_opening_m
-
-    @property
-    def finger_opening_m(self) -> float:
-        """Current distance between the finger pads [m]."""
-        return float(np.sum(self.data.qpos[self.finger_qpos_adr]))
-
     @property
     def drive_qpos(self) -> np.ndarray:
-        """(6,) current drive joints: TCP position [m] and XYZ Euler angles [rad]."""
+        """(6,) current drive joints: TCP position [m] and ZXY Euler angles [rad]."""
         return self.data.qpos[self.drive_qpos_adr].copy()
-
-    def tcp_pose(self) -> np.ndarray:
-        """(4, 4) current ``T_world_tcp``."""
-        site = self.data.site("tcp")
-        T = np.eye(4)
-        T[:3, :3] = site.xmat.reshape(3, 3)
-        T[:3, 3] = site.xpos
-        return T
 
     # --------------------------------------------------------------- contacts
     def hand_contacts(self) -> list[tuple[int, int]]:
@@ -159,33 +130,10 @@ class FloatingHandSimulation:
                 touched.setdefault(obj, set()).add(own)
         return touched
 
-    # ---------------------------------------------------------------- objects
-    @property
-    def num_objects(self) -> int:
-        return len(self.objects)
-
-    def object_position(self, index: int) -> np.ndarray:
-        """(3,) world position of the centre of mass of object ``index`` [m]."""
-        return self.data.xpos[self._object_body[index]].copy()
-
     def set_object_pose(self, index: int, position_m: np.ndarray, quat_wxyz: np.ndarray) -> None:
         """Teleport object ``index`` (free joint), zero its velocity; runs mj_forward."""
-        a = self._object_qpos_adr[index]
-        self.data.qpos[a : a + 3] = position_m
-        self.data.qpos[a + 3 : a + 7] = quat_wxyz
-        dof = self.model.jnt_dofadr[self.model.body_jntadr[self._object_body[index]]]
-        self.data.qvel[dof : dof + 6] = 0.0
+        super().set_object_pose(index, position_m, quat_wxyz)
         mujoco.mj_forward(self.model, self.data)
-
-    # ---------------------------------------------------------------- physics
-    def step(self, n: int = 1) -> None:
-        """Advance ``n`` physics steps; raises PhysicsError on a non-finite or unstable state."""
-        for _ in range(n):
-            mujoco.mj_step(self.model, self.data)
-        d = self.data
-        bad = int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
-        if bad or not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
-            raise PhysicsError(f"simulation diverged at t={d.time:.3f} s (non-finite state or bad qacc)")
 
 
 @dataclass(frozen=True)
@@ -210,6 +158,10 @@ class FloatingHandConfig:
         close_speed_m_s: Speed at which the opening shrinks until a pad is blocked.
         squeeze_time_s: Time the full grip force builds up once a pad is blocked.
         stop_time_s: After an aborted approach: time the hand is held where it stopped.
+        allow_contact: A contact during the approach only stops the hand, which then closes
+            where it stopped (the benchmark's rule); False: it is a ``collision`` failure
+            (the rule of VGN's grasp labelling). A contact at the pre-grasp always fails.
+        record_every_s: Interval of the recorded states (:attr:`FloatingHandResult.qpos`) [s].
     """
 
     pregrasp_distance_m: float = 0.05
@@ -222,6 +174,8 @@ class FloatingHandConfig:
     close_speed_m_s: float = ExecutionConfig.close_speed_m_s
     squeeze_time_s: float = ExecutionConfig.squeeze_time_s
     stop_time_s: float = 0.05
+    allow_contact: bool = True
+    record_every_s: float = ExecutionConfig.record_every_s
 
 
 @dataclass
@@ -233,13 +187,17 @@ class FloatingHandResult:
         failure_reason: None on success, else one of :data:`HAND_FAILURE_REASONS`.
         grasped_object: Index of the object in the hand on success (the one both pads touch,
             else one a finger touches; lowest index first), else None.
-        reached_grasp: Whether the TCP reached the grasp pose (False after a collision).
-        collision_geoms: (hand geom name, other geom name) of the contact that aborted.
+        reached_grasp: Whether the TCP reached the grasp pose (False after a contact stopped it).
+        collision_geoms: (hand geom name, other geom name) of the contact that stopped the hand
+            (at the pre-grasp or on the approach), if any.
         held_after_close: Objects touched by a finger after closing (opening above the
             threshold).
         opening_m: Finger opening at the success check (or at the abort) [m].
         retreat_direction: (3,) unit world direction of the retreat (None when not reached).
         sim_steps: Physics steps taken.
+        times_s: (T,) simulation times of the recorded states [s] (every
+            ``FloatingHandConfig.record_every_s``), for replay in recordings.
+        qpos: (T, nq) recorded full ``qpos`` (hand and objects).
     """
 
     success: bool = False
@@ -251,6 +209,8 @@ class FloatingHandResult:
     opening_m: float = 0.0
     retreat_direction: np.ndarray | None = None
     sim_steps: int = 0
+    times_s: list[float] = field(default_factory=list)
+    qpos: list[np.ndarray] = field(default_factory=list)
 
 
 class FloatingHandExecutor:
@@ -283,17 +243,22 @@ class FloatingHandExecutor:
         T_pre[:3, 3] = q_pre[:3]
         sim.place_hand(T_pre, min(MAX_OPENING_M, grasp.width_m + cfg.open_margin_m))
         if self._check_collision():
+            res.failure_reason = "collision"
             return res
 
-        # ---- 2. approach in servo steps, aborting on any contact
+        # ---- 2. approach in servo steps, stopping at the first contact
         dt = sim.model.opt.timestep
-        if self._move_line(q_pre, q_grasp, abort_on_contact=True):
+        stopped = self._move_line(q_pre, q_grasp, abort_on_contact=True)
+        if not stopped:
+            for _ in range(int(round(cfg.settle_time_s / dt))):
+                self._step()
+                if self._check_collision():
+                    stopped = True
+                    break
+        if stopped and not cfg.allow_contact:
+            res.failure_reason = "collision"
             return res
-        for _ in range(int(round(cfg.settle_time_s / dt))):
-            self._step()
-            if self._check_collision():
-                return res
-        res.reached_grasp = True
+        res.reached_grasp = not stopped
 
         # ---- 3. close, squeeze
         self._close()
@@ -305,7 +270,7 @@ class FloatingHandExecutor:
         direction = self.retreat_direction(grasp)
         res.retreat_direction = direction
         q_from = sim.drive_qpos
-        q_from[3:] = q_grasp[3:]
+        q_from[3:] = q_grasp[3:]  # where the hand is (stopped early or not), the grasp's orientation
         q_to = q_from.copy()
         q_to[:3] += cfg.retreat_distance_m * direction
         self._move_line(q_from, q_to, abort_on_contact=False)
@@ -324,8 +289,13 @@ class FloatingHandExecutor:
 
     # ---------------------------------------------------------------- helpers
     def _step(self) -> None:
-        self._sim.step()
-        self._res.sim_steps += 1
+        sim, res = self._sim, self._res
+        sim.step()
+        res.sim_steps += 1
+        t = float(sim.data.time)
+        if not res.times_s or t - res.times_s[-1] >= self.config.record_every_s - 1e-9:
+            res.times_s.append(t)
+            res.qpos.append(sim.data.qpos.copy())
 
     def _hold(self, duration_s: float) -> None:
         for _ in range(int(round(duration_s / self._sim.model.opt.timestep))):
@@ -338,7 +308,6 @@ class FloatingHandExecutor:
         if not pairs:
             return False
         own, other = pairs[0]
-        res.failure_reason = "collision"
         res.collision_geoms = (_geom_label(sim.model, own), _geom_label(sim.model, other))
         res.opening_m = sim.finger_opening_m
         sim.set_hand_target(sim.drive_qpos)

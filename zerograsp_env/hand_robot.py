@@ -24,8 +24,8 @@ motion (the joints still hold the hand there). The executor
 (:mod:`zerograsp_env.hand_execution`) places the hand once per grasp by setting the joints (as
 VGN resets its floating hand) and then only translates it.
 
-:func:`build_hand_scene_spec` is the minimal test model: a table (top at z = 0), objects added
-with the cell's own object builder, the floating hand; no arm, bin or camera.
+:func:`build_hand_scene_spec` is the cell (table top at z = 0, bin, lights, camera, objects,
+:func:`zerograsp_env.scene.build_cell_spec`) around the floating hand instead of the arm.
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ from .hand import MAX_OPENING_M
 from .objects import ObjectAsset
 from .robot import configure_panda_hand, set_physics_options
 from .robot_description import HAND_FRAME, TCP_FRAME, mujoco_ready_urdf
-from .scene import TABLE_GEOM, _add_object
+from .scene import CellLayout, build_cell_spec
 
 __all__ = [
     "DRIVE_JOINT_NAMES",
@@ -159,33 +159,16 @@ def drive_qpos_from_tcp_pose(T_world_tcp: np.ndarray) -> np.ndarray:
     return np.concatenate([T[:3, 3], euler])
 
 
-def build_hand_scene_spec(objects: list[ObjectAsset], table_half_size_m: float = 0.5) -> mujoco.MjSpec:
-    """Minimal model for the floating hand: table, objects, hand (no arm, bin or camera).
+def build_hand_scene_spec(objects: list[ObjectAsset], layout: CellLayout = CellLayout()) -> mujoco.MjSpec:
+    """The cell (:func:`zerograsp_env.scene.build_cell_spec`: table, bin, lights, camera,
+    objects) around the floating hand instead of the arm.
 
     Args:
-        objects: Assets added as free bodies ``object_0 .. object_{N-1}`` with
-            :func:`zerograsp_env.scene._add_object` (the cell's builder), parked below the
-            table far from it.
-        table_half_size_m: Half side of the square table, centred on the world origin; its
-            top is the plane z = 0 (geom ``table``, the cell table's friction).
+        objects: Assets added as free bodies ``object_0 .. object_{N-1}`` (the cell's
+            builder), parked below the table far from it.
+        layout: Cell geometry and camera (table top at z = 0).
 
     Returns:
         The uncompiled spec.
     """
-    spec = build_floating_hand_spec()
-    spec.modelname = "zerograsp_hand_scene"
-    world = spec.worldbody
-    world.add_light(name="top", pos=[0.0, 0.0, 1.5], dir=[0, 0, -1], diffuse=[0.6, 0.6, 0.6])
-    h = table_half_size_m
-    world.add_geom(
-        name=TABLE_GEOM,
-        type=mujoco.mjtGeom.mjGEOM_BOX,
-        size=[h, h, 0.025],
-        pos=[0.0, 0.0, -0.025],
-        rgba=[0.55, 0.45, 0.35, 1.0],
-        condim=6,  # as the cell's table (scene.build_cell_spec)
-        friction=[1.0, 0.005, 0.0005],
-    )
-    for i, asset in enumerate(objects):
-        _add_object(spec, i, asset)
-    return spec
+    return build_cell_spec(layout, objects, robot_spec=build_floating_hand_spec())

@@ -50,6 +50,12 @@ class ObjectPool:
     def __len__(self) -> int:
         return len(self.names)
 
+    def __getitem__(self, index: int) -> ObjectAsset:
+        """Object ``index`` at its own size (a pool is a lazy sequence of candidate objects)."""
+        if not 0 <= index < len(self):
+            raise IndexError(f"object index {index} out of range for a pool of {len(self)}")
+        return self.get(index)
+
     def sample(self, n: int, rng: np.random.Generator) -> list[ObjectAsset]:
         """Draw ``n`` objects (without replacement while the pool is large enough)."""
         replace = n > len(self)

@@ -15,6 +15,7 @@ from .camera import CameraConfig, CameraRenderer, DepthNoiseConfig, apply_depth_
 from .clutter import ClutterConfig, drop_and_settle
 from .errors import PhysicsError, ZeroGraspError
 from .executor import ExecutionConfig, ExecutionResult, GraspExecutor
+from .hand_execution import FloatingHandConfig, FloatingHandExecutor, FloatingHandSimulation
 from .grasp import ACTION_SIZE, Grasp, invalid_action_reason
 from .hand import MAX_OPENING_M
 from .ik import PandaIK
@@ -24,7 +25,7 @@ from .protocol import PickProtocol
 from .scene import CAMERA_NAME, CellLayout
 from .simulation import CellSimulation
 
-__all__ = ["ZeroGraspPickEnv", "PrivilegedObject"]
+__all__ = ["PrivilegedObject", "ZeroGraspPickEnv", "cell_action_space", "cell_observation_space", "observe_cell"]
 
 
 @dataclass(frozen=True)
@@ -42,6 +43,58 @@ class PrivilegedObject:
     name: str
     asset: ObjectAsset
     T_world_object: np.ndarray
+
+
+def cell_observation_space(height: int, width: int, max_objects: int) -> spaces.Dict:
+    """The observation space of the cell's envs (see :class:`ZeroGraspPickEnv`)."""
+    H, W = height, width
+    return spaces.Dict(
+        {
+            "rgb": spaces.Box(0, 255, (H, W, 3), np.uint8),
+            "depth": spaces.Box(0.0, np.inf, (H, W), np.float32),
+            "segmentation": spaces.Box(0, max_objects, (H, W), np.int32),
+            "intrinsics": spaces.Box(-np.inf, np.inf, (3, 3), np.float64),
+            "cam_to_world": spaces.Box(-np.inf, np.inf, (4, 4), np.float64),
+            "robot_qpos": spaces.Box(-np.inf, np.inf, (9,), np.float64),
+            "robot": spaces.Text(8),
+        }
+    )
+
+
+def cell_action_space() -> spaces.Box:
+    """The action space of the cell's envs: one grasp (:mod:`zerograsp_env.grasp`)."""
+    low = np.array([-1.5, -1.5, -0.5, -1, -1, -1, -1, 0.0], dtype=np.float32)
+    high = np.array([1.5, 1.5, 1.5, 1, 1, 1, 1, MAX_OPENING_M], dtype=np.float32)
+    return spaces.Box(low, high, (ACTION_SIZE,), np.float32)
+
+
+def observe_cell(sim, renderer: CameraRenderer, robot: str, depth_noise=None) -> dict:
+    """One observation of the cell's camera (see :class:`ZeroGraspPickEnv`).
+
+    Args:
+        sim: The :class:`~zerograsp_env.simulation.CellSimulation` (``robot="panda"``) or
+            :class:`~zerograsp_env.hand_execution.FloatingHandSimulation` (``"hand"``).
+        renderer: The camera's renderer on ``sim.model``.
+        robot: ``"panda"`` or ``"hand"`` (what ``robot_qpos`` holds).
+        depth_noise: ``(H, W) depth [m] -> noisy depth``, or None for clean depth.
+    """
+    rgb = renderer.render_rgb(sim.data)
+    depth = renderer.render_depth(sim.data)
+    labels = sim.geom_to_object[renderer.render_geom_ids(sim.data)] + 1  # background geom -1 -> 0
+    if depth_noise is not None:
+        depth = depth_noise(depth)
+    fingers = sim.data.qpos[sim.finger_qpos_adr]
+    qpos = (np.concatenate([sim.arm_qpos_rad, fingers]) if robot == "panda"
+            else np.concatenate([sim.drive_qpos, [0.0], fingers]))
+    return {
+        "rgb": rgb,
+        "depth": depth.astype(np.float32),
+        "segmentation": labels.astype(np.int32),
+        "intrinsics": renderer.config.intrinsics(),
+        "cam_to_world": cam_to_world_opencv(sim.model, sim.data, CAMERA_NAME),
+        "robot_qpos": qpos.astype(np.float64),
+        "robot": robot,
+    }
 
 
 class ZeroGraspPickEnv(gym.Env):
@@ -79,7 +132,8 @@ class ZeroGraspPickEnv(gym.Env):
     | segmentation | (H, W) int32 | 0 background, 1..N objects (labels fixed per episode) |
     | intrinsics | (3, 3) float64 | pinhole K, px |
     | cam_to_world | (4, 4) float64 | camera pose, OpenCV axes (x right, y down, z forward), m |
-    | robot_qpos | (9,) float64 | 7 arm joints (rad), 2 finger joints (m) |
+    | robot_qpos | (9,) float64 | 7 arm joints (rad), 2 finger joints (m); hand: 6 drive joints (m, rad), 0, 2 finger joints |
+    | robot | str | "panda" or "hand" |
 
     ## Rewards
     1 for every object that ends in the drop bin during the step.
@@ -108,6 +162,7 @@ class ZeroGraspPickEnv(gym.Env):
     | depth_noise | False | stereo-like depth noise (:class:`DepthNoiseConfig`) |
     | width, height | 640, 480 | image size (the focal length scales with the width) |
     | render_mode | None | "rgb_array": ``render()`` returns the camera's colour image |
+    | robot | "panda" | "panda" (the arm; success = in the bin) or "hand" (the clutter-removal protocol's free-floating hand, :mod:`zerograsp_env.hand_execution`; success = held after the retreat, the object is then removed) |
 
     ## Version History
     * v0: initial version.
@@ -127,6 +182,7 @@ class ZeroGraspPickEnv(gym.Env):
         width: int = 640,
         height: int = 480,
         render_mode: str | None = None,
+        robot: str = "panda",
     ):
         lo, hi = (num_objects, num_objects) if np.isscalar(num_objects) else tuple(num_objects)
         if not 1 <= int(lo) <= int(hi) <= 12:
@@ -135,6 +191,9 @@ class ZeroGraspPickEnv(gym.Env):
             raise ZeroGraspError(
                 f"unknown render_mode {render_mode!r}; valid: {[None, *self.metadata['render_modes']]}"
             )
+        if robot not in ("panda", "hand"):
+            raise ZeroGraspError(f"unknown robot {robot!r}; valid: ['panda', 'hand']")
+        self.robot = robot
         self.num_objects_range = (int(lo), int(hi))
         self.render_mode = render_mode
         self.max_attempts_per_object = int(max_attempts_per_object)
@@ -149,24 +208,13 @@ class ZeroGraspPickEnv(gym.Env):
         )
         self.ik = PandaIK()
         self.executor = GraspExecutor(self.ik, ExecutionConfig())
+        self.hand_executor = FloatingHandExecutor(FloatingHandConfig())
         self.clutter = ClutterConfig()
 
-        H, W = height, width
-        self.observation_space = spaces.Dict(
-            {
-                "rgb": spaces.Box(0, 255, (H, W, 3), np.uint8),
-                "depth": spaces.Box(0.0, np.inf, (H, W), np.float32),
-                "segmentation": spaces.Box(0, hi, (H, W), np.int32),
-                "intrinsics": spaces.Box(-np.inf, np.inf, (3, 3), np.float64),
-                "cam_to_world": spaces.Box(-np.inf, np.inf, (4, 4), np.float64),
-                "robot_qpos": spaces.Box(-np.inf, np.inf, (9,), np.float64),
-            }
-        )
-        low = np.array([-1.5, -1.5, -0.5, -1, -1, -1, -1, 0.0], dtype=np.float32)
-        high = np.array([1.5, 1.5, 1.5, 1, 1, 1, 1, MAX_OPENING_M], dtype=np.float32)
-        self.action_space = spaces.Box(low, high, (ACTION_SIZE,), np.float32)
+        self.observation_space = cell_observation_space(height, width, hi)
+        self.action_space = cell_action_space()
 
-        self.sim: CellSimulation | None = None
+        self.sim: CellSimulation | FloatingHandSimulation | None = None
         self._renderer: CameraRenderer | None = None
         self.protocol: PickProtocol | None = None
         self.last_execution: ExecutionResult | None = None
@@ -180,7 +228,8 @@ class ZeroGraspPickEnv(gym.Env):
         n = int(rng.integers(lo, hi + 1))
         assets = self.pool.sample(n, rng)
         self._close_renderer()
-        self.sim = CellSimulation(self.layout, assets)
+        self.sim = (CellSimulation(self.layout, assets) if self.robot == "panda"
+                    else FloatingHandSimulation(assets, self.layout))
         self._renderer = CameraRenderer(self.sim.model, CAMERA_NAME, self.layout.camera)
         self.protocol = PickProtocol([a.name for a in assets], self.max_attempts_per_object)
         unplaced = drop_and_settle(self.sim, rng, self.clutter)
@@ -208,13 +257,18 @@ class ZeroGraspPickEnv(gym.Env):
             grasp = Grasp.from_action(action)
             state = self.sim.get_state()
             try:
-                result = self.executor.execute(self.sim, grasp)
-                reason = result.reason
+                if self.robot == "panda":
+                    result = self.executor.execute(self.sim, grasp)
+                    reason = result.reason
+                else:
+                    result, reason = self._execute_hand(grasp)
             except PhysicsError:
                 self.sim.set_state(state)
-                self.sim.reset_robot()
+                self._reset_robot()
                 reason = "physics_error"
             picked, lost = self._bin_and_lost()
+            if self.robot == "hand" and getattr(result, "success", False):
+                picked.append(result.grasped_object + 1)
         success = label in picked
         if not success and reason is None:
             reason = "missed_target" if picked else "slipped"
@@ -260,29 +314,30 @@ class ZeroGraspPickEnv(gym.Env):
         ]
 
     # ------------------------------------------------------------------ helpers
+    def _reset_robot(self) -> None:
+        if self.robot == "panda":
+            self.sim.reset_robot()
+        else:
+            self.sim.park_hand()
+
+    def _execute_hand(self, grasp: Grasp):
+        """The clutter-removal protocol's hand grasp; the grasped object leaves the cell."""
+        result = self.hand_executor.execute(self.sim, grasp)
+        self.sim.park_hand()
+        if result.success:
+            self.sim.remove_object(result.grasped_object)
+        self.sim.settle([i for i in range(self.sim.num_objects) if i not in self.sim.removed], 2.0)
+        return result, result.failure_reason
+
     def _close_renderer(self) -> None:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
 
     def _observe(self) -> dict:
-        sim, r = self.sim, self._renderer
-        assert sim is not None and r is not None
-        rgb = r.render_rgb(sim.data)
-        depth = r.render_depth(sim.data)
-        geom_ids = r.render_geom_ids(sim.data)
-        labels = sim.geom_to_object[geom_ids] + 1  # geom -1 (background) maps to the last entry: -1 + 1 = 0
-        if self.depth_noise is not None:
-            depth = apply_depth_noise(depth, self.layout.camera.focal_px, self.np_random, self.depth_noise)
-        qpos = np.concatenate([sim.arm_qpos_rad, sim.data.qpos[sim.finger_qpos_adr]])
-        return {
-            "rgb": rgb,
-            "depth": depth.astype(np.float32),
-            "segmentation": labels.astype(np.int32),
-            "intrinsics": self.layout.camera.intrinsics(),
-            "cam_to_world": cam_to_world_opencv(sim.model, sim.data, CAMERA_NAME),
-            "robot_qpos": qpos.astype(np.float64),
-        }
+        cfg, focal = self.depth_noise, self.layout.camera.focal_px
+        noise = None if cfg is None else (lambda depth: apply_depth_noise(depth, focal, self.np_random, cfg))
+        return observe_cell(self.sim, self._renderer, self.robot, noise)
 
     def _attribute(self, action: np.ndarray) -> int:
         """Label of the remaining object an attempt counts against."""

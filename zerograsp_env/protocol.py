@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 
-__all__ = ["AttemptRecord", "ObjectRecord", "PickProtocol"]
+__all__ = ["AttemptRecord", "ClutterRemovalRound", "ObjectRecord", "PickProtocol", "ROUND_TERMINATIONS"]
 
 
 @dataclass(frozen=True)
@@ -128,3 +128,107 @@ class PickProtocol:
         obj.success = success
         if not success and reason:
             obj.failure_reasons.append(reason)
+
+
+#: Why a clutter-removal round ended.
+ROUND_TERMINATIONS = ("clear", "failures", "no_grasp", "max_grasps")
+
+
+class ClutterRemovalRound:
+    """Bookkeeping of one clutter-removal round (VGN / GIGA): grasps, successes, termination.
+
+    GSR = successful grasps / attempted grasps; DR = objects removed by a successful grasp /
+    objects presented. Objects pushed out of the workspace leave the round without counting as
+    cleared.
+
+    Args:
+        object_names: Names of the objects presented; labels are 1..N in this order.
+        max_consecutive_failures: The round stops after this many failed grasps in a row (2:
+            the released code of VGN and GIGA, ``MAX_CONSECUTIVE_FAILURES = 2``; its counter
+            starts at 1, is reset to 1 after every grasp that is not a second failure in a row,
+            and the loop runs while it is below 2).
+    """
+
+    def __init__(self, object_names: list[str], max_consecutive_failures: int = 2):
+        if max_consecutive_failures < 1:
+            raise ValueError(f"max_consecutive_failures must be >= 1, found {max_consecutive_failures}")
+        self.max_consecutive_failures = int(max_consecutive_failures)
+        self.objects = [ObjectRecord(n, i + 1) for i, n in enumerate(object_names)]
+        self.attempts: list[dict] = []
+        self.consecutive_failures = 0
+        self.termination: str | None = None
+
+    @property
+    def remaining_labels(self) -> list[int]:
+        """Labels (1..N) of the objects still on the table."""
+        return [o.label for o in self.objects if not o.removed]
+
+    @property
+    def done(self) -> bool:
+        return self.termination is not None
+
+    def record(self, label: int | None, success: bool, reason: str | None, sim_time_s: float = 0.0,
+               detail: str | None = None) -> dict:
+        """Log a grasp (on object ``label``, None when it touched none); returns its record."""
+        if self.done:
+            raise ValueError(f"the round has ended ({self.termination})")
+        name = None
+        if label is not None:
+            obj = self.objects[label - 1]
+            obj.attempts += 1
+            name = obj.name
+            if success:
+                obj.success = obj.removed = True
+            else:
+                obj.failure_reasons.append(reason)
+        if not success and reason is None:
+            raise ValueError("a failed grasp needs a reason")
+        self.consecutive_failures = 0 if success else self.consecutive_failures + 1
+        rec = {"attempt": len(self.attempts) + 1, "object": name, "object_label": label, "success": bool(success),
+               "failure_reason": None if success else reason, "sim_time_s": round(float(sim_time_s), 6),
+               "detail": detail}
+        self.attempts.append(rec)
+        return rec
+
+    def remove(self, label: int, reason: str) -> None:
+        """An object left the workspace without a grasp (not cleared)."""
+        obj = self.objects[label - 1]
+        if not obj.removed:
+            obj.removed = True
+            obj.failure_reasons.append(reason)
+
+    def update_termination(self, no_grasp: bool = False, max_grasps: int | None = None) -> str | None:
+        """Decide whether the round ends now (first match: clear, no grasp, failures, max grasps)."""
+        if self.termination is None:
+            if not self.remaining_labels:
+                self.termination = "clear"
+            elif no_grasp:
+                self.termination = "no_grasp"
+            elif self.consecutive_failures >= self.max_consecutive_failures:
+                self.termination = "failures"
+            elif max_grasps is not None and len(self.attempts) >= max_grasps:
+                self.termination = "max_grasps"
+        return self.termination
+
+    def summary(self) -> dict:
+        """``objects_presented``, ``objects_cleared``, ``grasps``, ``successes``, ``gsr``, ``dr``,
+        ``termination``, ``failure_reasons`` (counts)."""
+        grasps = len(self.attempts)
+        successes = sum(a["success"] for a in self.attempts)
+        cleared = sum(o.success for o in self.objects)
+        reasons: dict[str, int] = {}
+        for a in self.attempts:
+            if not a["success"]:
+                reasons[a["failure_reason"]] = reasons.get(a["failure_reason"], 0) + 1
+        n = len(self.objects)
+        return {
+            "objects_presented": n,
+            "objects_cleared": cleared,
+            "objects_left_workspace": sum(o.removed and not o.success for o in self.objects),
+            "grasps": grasps,
+            "successes": successes,
+            "gsr": successes / grasps if grasps else None,
+            "dr": cleared / n if n else None,
+            "termination": self.termination,
+            "failure_reasons": reasons,
+        }

@@ -102,8 +102,12 @@ class ReachabilityChecker:
         max_checks: int | None = None,
         max_full_checks: int | None = None,
         twin_free: Callable[[Grasp], bool] | None = None,
+        robot: str = "panda",
     ) -> tuple[int | None, Grasp | None, list[Grasp]]:
         """The first grasp of a best-first list that the executor can plan.
+
+        With ``robot="hand"`` (the observation's ``robot`` entry, the free-floating hand of the
+        clutter-removal protocol) every pose is reachable: the first grasp is returned as is.
 
         Args:
             grasps: Candidates, best first (world frame, TCP convention).
@@ -112,12 +116,17 @@ class ReachabilityChecker:
             max_full_checks: The first this many tried get full line plans (``full=True`` of
                 :meth:`reachable`), later ones only the faster spot checks (None: all full).
             twin_free: Collision test of finger-swapped twins, see :meth:`reachable`.
+            robot: ``"panda"`` (the arm: IK and line plans) or ``"hand"`` (no check).
 
         Returns:
             ``(index, grasp, unreachable)``: the index of the first reachable candidate and the
             grasp to execute (it or its finger-swapped twin), or ``(None, None, ...)``; and the
             candidates found unreachable before it, in order.
         """
+        if robot == "hand":
+            return (0, grasps[0], []) if len(grasps) else (None, None, [])
+        if robot != "panda":
+            raise ValueError(f"unknown robot {robot!r}; valid: 'panda', 'hand'")
         limit = len(grasps) if max_checks is None else max_checks
         full_limit = limit if max_full_checks is None else max_full_checks
         unreachable: list[Grasp] = []

@@ -284,6 +284,14 @@ class TrialRecorder:
                 self._parked.add(b)
                 self._drawn[path] = None  # must be redrawn if it reappears in a later scene
 
+    def log_workspace(self, lower_corner_world_m, size_m: float) -> None:
+        """Draw a benchmark's workspace cube (static wireframe box, world frame [m])."""
+        self._check_open()
+        lo = np.asarray(lower_corner_world_m, dtype=float)
+        half = size_m / 2.0
+        self.rec.log("world/workspace", rr.Boxes3D(centers=[lo + half], half_sizes=[[half] * 3],
+                                                   colors=[[255, 200, 0]]), static=True)
+
     # ------------------------------------------------------------------ attempt
     def log_attempt(
         self,

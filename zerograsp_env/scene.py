@@ -71,18 +71,23 @@ def object_body_name(index: int) -> str:
     return f"object_{index}"
 
 
-def build_cell_spec(layout: CellLayout, objects: list[ObjectAsset]) -> mujoco.MjSpec:
+def build_cell_spec(
+    layout: CellLayout, objects: list[ObjectAsset], robot_spec: mujoco.MjSpec | None = None
+) -> mujoco.MjSpec:
     """Build the whole cell around the robot.
 
     Args:
         layout: Cell geometry.
         objects: Assets to add as free bodies ``object_0 .. object_{N-1}``, initially parked
             below the table (the env drops them into the pick area).
+        robot_spec: The robot to build the cell around: default the arm
+            (:func:`~zerograsp_env.robot.build_robot_spec`); the free-floating hand passes
+            :func:`~zerograsp_env.hand_robot.build_floating_hand_spec`.
 
     Returns:
         The uncompiled spec.
     """
-    spec = build_robot_spec()
+    spec = build_robot_spec() if robot_spec is None else robot_spec
     spec.modelname = "zerograsp_cell"
     spec.visual.global_.offwidth = max(layout.camera.width, 640)
     spec.visual.global_.offheight = max(layout.camera.height, 480)
@@ -122,7 +127,8 @@ def build_cell_spec(layout: CellLayout, objects: list[ObjectAsset]) -> mujoco.Mj
         group=VISUAL_GROUP,
     )
     _add_bin(spec, layout)
-    spec.add_exclude(bodyname1="world", bodyname2="panda_link0")
+    if robot_spec is None:  # the arm's base stands on the table
+        spec.add_exclude(bodyname1="world", bodyname2="panda_link0")
 
     cam = layout.camera
     xyaxes = look_at_xyaxes(np.array(cam.position_world_m), np.array(cam.target_world_m))

@@ -13,7 +13,7 @@ from .robot import ARM_KP, ARM_KV, FINGER_ACTUATOR
 from .robot_description import ARM_JOINT_NAMES, FINGER_JOINT_NAMES
 from .scene import TABLE_GEOM, CellLayout, build_cell_spec, object_body_name
 
-__all__ = ["CellSimulation", "PARK_POSITION_M"]
+__all__ = ["CellSimulation", "PARK_POSITION_M", "SimulationBase"]
 
 #: Where removed objects are parked, far from the cell (x offset by the object index).
 PARK_POSITION_M = np.array([20.0, 0.0, 5.0])
@@ -28,24 +28,27 @@ class _ObjectHandles:
     visual_geom_id: int
 
 
-class CellSimulation:
-    """The MuJoCo model and data of one cell with a fixed set of objects.
+class SimulationBase:
+    """A compiled cell model with its state; what every robot's simulation shares.
+
+    Holds the objects (index i -> body ``object_i``), the finger pads, the table and the
+    ``tcp`` site of the Panda hand, whether on the arm (:class:`CellSimulation`) or free
+    floating (:class:`zerograsp_env.hand_execution.FloatingHandSimulation`).
 
     Args:
         layout: Cell geometry.
-        objects: Assets of the objects in this scene (index i -> body ``object_i``).
+        objects: Assets of the objects in this scene.
+        spec: The uncompiled cell (:func:`zerograsp_env.scene.build_cell_spec`).
     """
 
-    def __init__(self, layout: CellLayout, objects: list[ObjectAsset]):
+    def __init__(self, layout: CellLayout, objects: list[ObjectAsset], spec: mujoco.MjSpec):
         self.layout = layout
         self.objects = list(objects)
-        self.model = build_cell_spec(layout, self.objects).compile()
+        self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
         m = self.model
-        self.arm_qpos_adr = np.array([m.jnt_qposadr[m.joint(n).id] for n in ARM_JOINT_NAMES])
-        self.arm_dof_adr = np.array([m.jnt_dofadr[m.joint(n).id] for n in ARM_JOINT_NAMES])
         self.finger_qpos_adr = np.array([m.jnt_qposadr[m.joint(n).id] for n in FINGER_JOINT_NAMES])
-        self.arm_actuators = np.array([m.actuator(n).id for n in ARM_JOINT_NAMES])
+        self.finger_dof_adr = np.array([m.jnt_dofadr[m.joint(n).id] for n in FINGER_JOINT_NAMES])
         self.finger_actuator = m.actuator(FINGER_ACTUATOR).id
         self.table_geom = m.geom(TABLE_GEOM).id
         self.pad_geoms = {m.geom("panda_leftfinger_pad").id, m.geom("panda_rightfinger_pad").id}
@@ -75,39 +78,11 @@ class CellSimulation:
         for i, h in enumerate(self._objects):
             self.geom_to_object[h.geom_ids] = i
             self.geom_to_object[h.visual_geom_id] = i
-        self.reset_robot()
-
-    # ------------------------------------------------------------------ robot
-    def reset_robot(self) -> None:
-        """Put the robot at its ``home`` keyframe (arm and fingers), at rest."""
-        key = self.model.key("home")
-        self.data.qpos[self.arm_qpos_adr] = key.qpos[self.arm_qpos_adr]
-        self.data.qpos[self.finger_qpos_adr] = key.qpos[self.finger_qpos_adr]
-        self.data.qvel[:] = 0.0
-        self.data.ctrl[:] = key.ctrl
-        mujoco.mj_forward(self.model, self.data)
-
-    @property
-    def arm_qpos_rad(self) -> np.ndarray:
-        """(7,) current arm joint angles [rad]."""
-        return self.data.qpos[self.arm_qpos_adr].copy()
 
     @property
     def finger_opening_m(self) -> float:
         """Current distance between the finger pads [m]."""
         return float(np.sum(self.data.qpos[self.finger_qpos_adr]))
-
-    def set_arm_target(self, q_rad: np.ndarray, qd_rad_s: np.ndarray | None = None) -> None:
-        """Set the arm servo targets: positions (7,) [rad] and optional velocities (7,) [rad/s].
-
-        MuJoCo's position servo applies ``kp (ctrl - q) - kv qdot``; shifting the target by
-        ``(kv / kp) qd`` turns it into a PD law with velocity feed-forward,
-        ``kp (q_des - q) + kv (qd_des - qdot)``, which removes the lag at constant speed.
-        """
-        ctrl = np.asarray(q_rad, dtype=float)
-        if qd_rad_s is not None:
-            ctrl = ctrl + (ARM_KV / ARM_KP) * np.asarray(qd_rad_s, dtype=float)
-        self.data.ctrl[self.arm_actuators] = ctrl
 
     def set_finger_target(self, half_opening_m: float) -> None:
         """Set the finger servo target: half the pad distance [m]; negative squeezes at full force."""
@@ -173,6 +148,25 @@ class CellSimulation:
                 touching.add(int(c.geom1))
         return touching
 
+    def at_rest(self, indices, linear_m_s: float = 0.01, angular_rad_s: float = 0.5) -> bool:
+        """Whether the objects ``indices`` all move slower than both thresholds."""
+        for i in indices:
+            v, w = self.object_speed(i)
+            if v >= linear_m_s or w >= angular_rad_s:
+                return False
+        return True
+
+    def settle(self, indices, timeout_s: float, check_every: int = 10) -> float:
+        """Step until the objects ``indices`` are at rest (:meth:`at_rest`) or ``timeout_s``
+        has passed; returns the simulated time taken [s]."""
+        steps = int(round(timeout_s / self.model.opt.timestep))
+        done = 0
+        while done < steps and not self.at_rest(indices):
+            n = min(check_every, steps - done)
+            self.step(n)
+            done += n
+        return done * self.model.opt.timestep
+
     def held_objects(self) -> list[int]:
         """Objects touched by both finger pads."""
         held = []
@@ -223,3 +217,47 @@ class CellSimulation:
         mujoco.mj_setState(self.model, self.data, state, mujoco.mjtState.mjSTATE_INTEGRATION)
         self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number = 0
         mujoco.mj_forward(self.model, self.data)
+
+
+class CellSimulation(SimulationBase):
+    """The MuJoCo model and data of one cell with the arm and a fixed set of objects.
+
+    Args:
+        layout: Cell geometry.
+        objects: Assets of the objects in this scene (index i -> body ``object_i``).
+    """
+
+    def __init__(self, layout: CellLayout, objects: list[ObjectAsset]):
+        super().__init__(layout, objects, build_cell_spec(layout, objects))
+        m = self.model
+        self.arm_qpos_adr = np.array([m.jnt_qposadr[m.joint(n).id] for n in ARM_JOINT_NAMES])
+        self.arm_dof_adr = np.array([m.jnt_dofadr[m.joint(n).id] for n in ARM_JOINT_NAMES])
+        self.arm_actuators = np.array([m.actuator(n).id for n in ARM_JOINT_NAMES])
+        self.reset_robot()
+
+    # ------------------------------------------------------------------ robot
+    def reset_robot(self) -> None:
+        """Put the robot at its ``home`` keyframe (arm and fingers), at rest."""
+        key = self.model.key("home")
+        self.data.qpos[self.arm_qpos_adr] = key.qpos[self.arm_qpos_adr]
+        self.data.qpos[self.finger_qpos_adr] = key.qpos[self.finger_qpos_adr]
+        self.data.qvel[:] = 0.0
+        self.data.ctrl[:] = key.ctrl
+        mujoco.mj_forward(self.model, self.data)
+
+    @property
+    def arm_qpos_rad(self) -> np.ndarray:
+        """(7,) current arm joint angles [rad]."""
+        return self.data.qpos[self.arm_qpos_adr].copy()
+
+    def set_arm_target(self, q_rad: np.ndarray, qd_rad_s: np.ndarray | None = None) -> None:
+        """Set the arm servo targets: positions (7,) [rad] and optional velocities (7,) [rad/s].
+
+        MuJoCo's position servo applies ``kp (ctrl - q) - kv qdot``; shifting the target by
+        ``(kv / kp) qd`` turns it into a PD law with velocity feed-forward,
+        ``kp (q_des - q) + kv (qd_des - qdot)``, which removes the lag at constant speed.
+        """
+        ctrl = np.asarray(q_rad, dtype=float)
+        if qd_rad_s is not None:
+            ctrl = ctrl + (ARM_KV / ARM_KP) * np.asarray(qd_rad_s, dtype=float)
+        self.data.ctrl[self.arm_actuators] = ctrl

@@ -11,7 +11,10 @@ One module per stage (each command builds its options from its config dataclass 
 * :mod:`.compare`: every policy on the same scenes, reusing earlier per-policy results
   (``zerograsp-compare``);
 * :mod:`.comparison_report`: the comparison's table, Markdown, plot and JSON;
-* :mod:`.statistics`: bootstrap intervals over scenes, paired bootstrap and McNemar tests;
+* :mod:`.clutter_removal`: the VGN / GIGA clutter-removal benchmark for a set of policies, with
+  GIGA's published table beside ours (``zerograsp-clutter-removal``);
+* :mod:`.statistics`: bootstrap intervals over clusters (scenes, rounds), paired bootstraps and
+  McNemar tests;
 * :mod:`.graspability`: which objects a verified label grasp can pick (privileged;
   ``zerograsp-graspability``);
 * :mod:`.grasp_ap_metric`: GraspNet-style grasp AP of ranked grasps against true models;
@@ -19,5 +22,7 @@ One module per stage (each command builds its options from its config dataclass 
 * :mod:`.reconstruction`: reconstruction metrics of the networks on dataset scenes
   (``zerograsp-reconstruction``);
 * :mod:`.benchmark`: speed figures of the cell and the policies (``zerograsp-benchmark``);
+* :mod:`.hold_test`: does a grasped object stay in the simulated hand (lift, carry, shake;
+  physics variants; ``zerograsp-hold-test``);
 * :mod:`.output`: the atomic JSON / text writes of the result files.
 """

@@ -95,6 +95,7 @@ class CompareConfig:
         force: Re-run policies whose <out>/<policy>.json already matches this config.
         labels: Dataset folder with the objects' label records (objects/<name>.npz); adds the
             columns over known graspable objects.
+        robot: panda (the arm; success = in the bin) or hand (the free-floating hand).
     """
 
     policies: tuple[str, ...] = DEFAULT_POLICIES
@@ -112,6 +113,7 @@ class CompareConfig:
     height: int = 480
     force: bool = False
     labels: str | None = None
+    robot: str = "panda"
 
     def __post_init__(self) -> None:
         names = (self.policies,) if isinstance(self.policies, str) else self.policies

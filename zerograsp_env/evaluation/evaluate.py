@@ -53,6 +53,9 @@ def check_run_fields(cfg) -> None:
     scale = getattr(cfg, "object_scale", "keep")
     if scale not in OBJECT_SCALES:
         raise ZeroGraspError(f"object_scale must be one of {list(OBJECT_SCALES)}, got {scale!r}")
+    robot = getattr(cfg, "robot", "panda")
+    if robot not in ("panda", "hand"):
+        raise ZeroGraspError(f"robot must be 'panda' or 'hand', got {robot!r}")
     lo, hi = getattr(cfg, "objects_per_scene", (1, 1))
     if not 1 <= lo <= hi:
         raise ZeroGraspError(f"objects_per_scene must be (MIN, MAX) with 1 <= MIN <= MAX, got ({lo}, {hi})")
@@ -88,6 +91,8 @@ class EvalConfig:
             difference can change a grasp, so results are reproducible for a given value
             whatever workers is.
         workers: Parallel scene processes (the results do not depend on it).
+        robot: panda (the arm; success = the object in the bin) or hand (the free-floating
+            hand of the clutter-removal protocol; success = held after the retreat).
     """
 
     policy: str = "oracle"
@@ -102,6 +107,7 @@ class EvalConfig:
     height: int = 480
     threads: int = 1
     workers: int = 1
+    robot: str = "panda"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "objects_per_scene", tuple(self.objects_per_scene))
@@ -123,6 +129,7 @@ def make_env(cfg: EvalConfig):
         depth_noise=cfg.depth_noise,
         width=cfg.width,
         height=cfg.height,
+        robot=cfg.robot,
     )
 
 

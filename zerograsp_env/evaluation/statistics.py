@@ -40,6 +40,7 @@ __all__ = [
     "bootstrap_ci",
     "mcnemar",
     "paired_bootstrap",
+    "paired_ratio_bootstrap",
 ]
 
 #: Elements of one chunk of resampled cluster indices (memory bound of the bootstrap).
@@ -256,6 +257,58 @@ def paired_bootstrap(
         below, above = int(np.count_nonzero(stats <= 0)), int(np.count_nonzero(stats >= 0))
         p = min(1.0, 2.0 * (min(below, above) + 1) / (r + 1))
     return PairedBootstrap(estimate, low, high, p, float(confidence), r, int(diffs.size), float(counts.sum()))
+
+
+def paired_ratio_bootstrap(
+    a_sums,
+    a_counts,
+    b_sums,
+    b_counts,
+    *,
+    confidence: float = 0.95,
+    resamples: int = 10000,
+    seed: int = 0,
+) -> PairedBootstrap:
+    """Difference of two pooled rates with *different* denominators on the same clusters.
+
+    For rates whose denominators depend on the policy, such as the grasp success rate
+    (successes / grasps: each policy makes its own number of grasps in a round). Each resample
+    draws ``C`` clusters with replacement, once for both policies, and computes
+    ``d* = sum(a_sums[idx]) / sum(a_counts[idx]) - sum(b_sums[idx]) / sum(b_counts[idx])``;
+    CI and p-value as :func:`paired_bootstrap` (resamples where a policy has no count at all
+    are dropped). A cluster may have a zero count for one policy (a round without a grasp).
+
+    Args:
+        a_sums, a_counts: ``(C,)`` policy a's numerators and denominators per cluster.
+        b_sums, b_counts: The same for policy b, on the same clusters in the same order.
+        confidence, resamples, seed: As in :func:`bootstrap_ci`.
+
+    Returns:
+        :class:`PairedBootstrap` (``count``: policy a's total denominator).
+
+    Raises:
+        ValueError: Mismatched shapes, negative counts, or a policy with no count at all.
+    """
+    _check(confidence, resamples)
+    arrays = [np.asarray(v, dtype=float).ravel() for v in (a_sums, a_counts, b_sums, b_counts)]
+    if len({a.size for a in arrays}) != 1 or arrays[0].size == 0:
+        raise ValueError("a and b need the same, non-zero number of clusters")
+    sa, ca, sb, cb = arrays
+    if np.any(ca < 0) or np.any(cb < 0) or ca.sum() <= 0 or cb.sum() <= 0:
+        raise ValueError("counts must be >= 0 with a positive total for each policy")
+    estimate = float(sa.sum() / ca.sum() - sb.sum() / cb.sum())
+    low = high = p = math.nan
+    r = int(resamples)
+    if sa.size >= 2:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            stats = _resampled_ratios(sa, ca, r, seed) - _resampled_ratios(sb, cb, r, seed)
+        stats = stats[np.isfinite(stats)]
+        if stats.size:
+            low, high = _percentiles(stats, confidence)
+            stats = np.where(np.abs(stats) < 1e-12, 0.0, stats)
+            below, above = int(np.count_nonzero(stats <= 0)), int(np.count_nonzero(stats >= 0))
+            p = min(1.0, 2.0 * (min(below, above) + 1) / (stats.size + 1))
+    return PairedBootstrap(estimate, low, high, p, float(confidence), r, int(sa.size), float(ca.sum()))
 
 
 def mcnemar(a_success: Sequence[bool], b_success: Sequence[bool]) -> McNemarResult:
