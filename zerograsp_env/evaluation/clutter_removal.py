@@ -684,7 +684,7 @@ def pairwise_tests(results: dict[str, dict], pairs: list[tuple[str, str]] | None
             dr = {"diff_pct": round(100 * d.estimate, 1), "diff_ci_pct": _pct_ci(d.low, d.high),
                   "bootstrap_p": _sig(d.p_value)}
         entry["declutter_rate"] = dr
-        # GSR: the pooled difference, and the paired bootstrap of per-round GSRs.
+        # GSR: the pooled difference and its paired bootstrap (rounds resampled once for both).
         ga, sa = sum(ra[k]["grasps"] for k in keys), sum(ra[k]["successes"] for k in keys)
         gb, sb = sum(rb[k]["grasps"] for k in keys), sum(rb[k]["successes"] for k in keys)
         pooled = None if not ga or not gb else round(100 * (sa / ga - sb / gb), 1)
@@ -816,10 +816,9 @@ def format_markdown(result: dict) -> str:
             _pairwise_table(result["pairwise"]),
             "",
             ("diff = policy - other in percentage points. DR: paired bootstrap over the rounds with identical scenes "
-             "(cleared / presented of the resampled rounds, both policies on the same resample). GSR: pooled = the "
-             "difference of the pooled rates; the CI and p are of the mean per-round GSR difference over the rounds "
-             "where both policies grasped (each round weighs 1; the grasps differ between policies, so the pooled "
-             "ratio has no shared denominator). p bootstrap = min(1, 2 (1 + #resamples on the smaller side of 0) / "
+             "(cleared / presented of the resampled rounds, both policies on the same resample). GSR: the difference "
+             "of the pooled rates (successes / grasps, each policy with its own grasps), the rounds resampled once "
+             "for both policies. p bootstrap = min(1, 2 (1 + #resamples on the smaller side of 0) / "
              "(resamples + 1)). McNemar: exact test on per-object cleared outcomes paired by (seed, round, object "
              "index) (wins = policy cleared it and the other did not); it treats objects as independent. No "
              "correction for multiple comparisons."),
