@@ -25,6 +25,7 @@ import argparse
 import dataclasses
 import functools
 import re
+import shlex
 import sys
 import types
 import typing
@@ -32,7 +33,7 @@ from collections.abc import Callable
 
 from .errors import ZeroGraspError
 
-__all__ = ["CliError", "command", "config_from_args", "config_parser", "parse_range", "add_config_arguments"]
+__all__ = ["CliError", "add_config_arguments", "command", "command_line", "config_from_args", "config_parser", "parse_range"]
 
 
 class CliError(ZeroGraspError):
@@ -188,6 +189,35 @@ def config_from_args(cls, args: argparse.Namespace, dest_prefix: str = "", **ove
             values[f.name] = getattr(args, key)
     values.update(overrides)
     return cls(**values)
+
+
+def command_line(prog: str, cfg, exclude=("force",)) -> str:
+    """The command line of ``prog`` that :func:`config_parser` parses back into ``cfg``.
+
+    Every field is spelled out (``None`` ones left out), in the forms of the module docstring:
+    ``--flag`` / ``--no-flag``, ``MIN-MAX`` for ``tuple[int, int]``, comma-separated tuples.
+
+    Args:
+        prog: The command's name.
+        cfg: A config dataclass instance.
+        exclude: Fields left out (by default ``force``, which does not change results).
+    """
+    hints = typing.get_type_hints(type(cfg))
+    argv: list[str] = []
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        if f.name in exclude or not f.init or value is None:
+            continue
+        flag = "--" + f.name.replace("_", "-")
+        if hints[f.name] is bool:
+            argv.append(flag if value else f"--no-{f.name.replace('_', '-')}")
+        elif typing.get_args(hints[f.name]) == (int, int):
+            argv += [flag, "-".join(map(str, value))]
+        elif isinstance(value, tuple):
+            argv += [flag, ",".join(map(str, value))]
+        else:
+            argv += [flag, str(value)]
+    return f"{prog} " + shlex.join(argv)
 
 
 def command(main: Callable[..., int]) -> Callable[..., int]:

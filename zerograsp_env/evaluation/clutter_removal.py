@@ -43,16 +43,16 @@ import re
 import shlex
 import sys
 import time
-import typing
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from zerograsp_env.cli import CliError, command, config_from_args, config_parser
+from zerograsp_env.cli import CliError, command, command_line, config_from_args, config_parser
 from zerograsp_env.errors import ZeroGraspError
 
+from .comparison_report import run_footer
 from .output import write_json, write_text
 from .statistics import bootstrap_ci, mcnemar, paired_bootstrap, paired_ratio_bootstrap
 
@@ -837,7 +837,6 @@ def format_markdown(result: dict) -> str:
             f"| `{policy}` | {fails} | {terms} | {r['objects_left_workspace']} | "
             f"{_fmt_num(dt['median'], '.3f')} / {_fmt_num(dt['mean'], '.3f')} | "
             f"{_fmt_num(rt['median'], '.2f')} | {_fmt_num(tput, '.2f')} |")
-    reused = [p for p, v in result.get("reused", {}).items() if v]
     lines += [
         "",
         ("Failure reasons count failed grasps (`zerograsp_env.executor.FAILURE_REASONS` and the hand's). "
@@ -845,22 +844,8 @@ def format_markdown(result: dict) -> str:
          "round's wall time with the reset; objects / min / core = objects cleared per minute of one core's "
          "round time."),
         "",
-        "Command:",
-        "",
-        "```bash",
-        result["command"],
-        "```",
-        "",
-        "Config:",
-        "",
-        "```json",
-        json.dumps(cfg, indent=1),
-        "```",
-        "",
-        f"Wall time {result['wall_time_s']:.0f} s" + (f" (reused: {', '.join(reused)})." if reused else "."),
-        "",
     ]
-    return "\n".join(lines)
+    return "\n".join(lines + run_footer(result))
 
 
 def plot_results(result: dict, path: str | Path) -> Path:
@@ -913,20 +898,7 @@ def plot_results(result: dict, path: str | Path) -> Path:
 # ----------------------------------------------------------------------- main
 def command_for(cfg: ClutterRemovalConfig) -> str:
     """The command line that runs ``cfg`` (every result-relevant setting spelled out)."""
-    hints = typing.get_type_hints(ClutterRemovalConfig)
-    argv: list[str] = []
-    for f in dataclasses.fields(cfg):
-        value = getattr(cfg, f.name)
-        flag = "--" + f.name.replace("_", "-")
-        if f.name == "force" or value is None:
-            continue
-        if hints[f.name] is bool:
-            argv += [flag] if value else [f"--no-{f.name.replace('_', '-')}"]
-        elif isinstance(value, tuple):
-            argv += [flag, ",".join(map(str, value))]
-        else:
-            argv += [flag, str(value)]
-    return f"{_PROG} " + shlex.join(argv)
+    return command_line(_PROG, cfg)
 
 
 def clutter_removal(cfg: ClutterRemovalConfig, command: str | None = None, progress: bool = True) -> dict:

@@ -28,11 +28,10 @@ import json
 import shlex
 import sys
 import time
-import typing
 from dataclasses import dataclass
 from pathlib import Path
 
-from zerograsp_env.cli import command, config_from_args, config_parser
+from zerograsp_env.cli import command, command_line, config_from_args, config_parser
 from zerograsp_env.errors import ZeroGraspError
 
 from .comparison_report import (
@@ -253,22 +252,7 @@ def compare(cfg: CompareConfig, command: str | None = None, progress: bool = Tru
 def command_for(cfg: CompareConfig) -> str:
     """The ``zerograsp-compare`` command line that runs ``cfg`` (every setting spelled out;
     ``--force`` left out, it does not change the results)."""
-    hints = typing.get_type_hints(CompareConfig)
-    argv: list[str] = []
-    for f in dataclasses.fields(cfg):
-        value = getattr(cfg, f.name)
-        flag = "--" + f.name.replace("_", "-")
-        if f.name == "force" or value is None:
-            continue
-        if hints[f.name] is bool:
-            argv += [flag] if value else []
-        elif f.name == "objects_per_scene":
-            argv += [flag, "-".join(map(str, value))]
-        elif isinstance(value, tuple):
-            argv += [flag, ",".join(map(str, value))]
-        else:
-            argv += [flag, str(value)]
-    return f"{_PROG} " + shlex.join(argv)
+    return command_line(_PROG, cfg)
 
 
 def build_parser():

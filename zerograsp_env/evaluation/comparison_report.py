@@ -329,7 +329,6 @@ def format_markdown(result: dict) -> str:
     else:
         what = f"mesh folder `{objects['dir']}` (scale `{cfg['object_scale']}`)"
     lo, hi = cfg["objects_per_scene"]
-    reused = [p for p, r in result["reused"].items() if r]
     lines = [
         "# Closed-loop policy comparison",
         "",
@@ -347,6 +346,15 @@ def format_markdown(result: dict) -> str:
             "of the scene (`zerograsp-graspability`, labels from `" + str(cfg.get("labels")) + "`), or some "
             "policy of this table picked the object." if cfg.get("labels") else "")),
         "",
+    ]
+    return "\n".join(lines + run_footer(result))
+
+
+def run_footer(result: dict) -> list[str]:
+    """The closing Markdown lines of a run's report: its command, config and wall time (and
+    which policies were reused from earlier results)."""
+    reused = [p for p, v in result.get("reused", {}).items() if v]
+    return [
         "Command:",
         "",
         "```bash",
@@ -356,13 +364,12 @@ def format_markdown(result: dict) -> str:
         "Config:",
         "",
         "```json",
-        json.dumps(cfg, indent=1),
+        json.dumps(result["config"], indent=1),
         "```",
         "",
         f"Wall time {result['wall_time_s']:.0f} s" + (f" (reused: {', '.join(reused)})." if reused else "."),
         "",
     ]
-    return "\n".join(lines)
 
 
 def plot_comparison(result: dict, path: str | Path) -> Path:

@@ -171,6 +171,16 @@ def _percentiles(stats: np.ndarray, confidence: float) -> tuple[float, float]:
     return float(low), float(high)
 
 
+def _interval_and_p(diffs: np.ndarray, confidence: float) -> tuple[float, float, float]:
+    """Percentile CI and two-sided bootstrap p-value of "no difference" from resampled
+    differences ``d*`` (see :func:`paired_bootstrap`)."""
+    low, high = _percentiles(diffs, confidence)
+    # Identical per-cluster differences can give d* = +-1e-17 instead of 0: round them.
+    diffs = np.where(np.abs(diffs) < 1e-12, 0.0, diffs)
+    below, above = int(np.count_nonzero(diffs <= 0)), int(np.count_nonzero(diffs >= 0))
+    return low, high, min(1.0, 2.0 * (min(below, above) + 1) / (diffs.size + 1))
+
+
 def bootstrap_ci(
     values_per_cluster,
     counts_per_cluster=None,
@@ -250,12 +260,7 @@ def paired_bootstrap(
     low = high = p = math.nan
     r = int(resamples)
     if diffs.size >= 2:
-        stats = _resampled_ratios(diffs, counts, r, seed)
-        low, high = _percentiles(stats, confidence)
-        # Identical per-cluster differences can give d* = +-1e-17 instead of 0: round them.
-        stats = np.where(np.abs(stats) < 1e-12, 0.0, stats)
-        below, above = int(np.count_nonzero(stats <= 0)), int(np.count_nonzero(stats >= 0))
-        p = min(1.0, 2.0 * (min(below, above) + 1) / (r + 1))
+        low, high, p = _interval_and_p(_resampled_ratios(diffs, counts, r, seed), confidence)
     return PairedBootstrap(estimate, low, high, p, float(confidence), r, int(diffs.size), float(counts.sum()))
 
 
@@ -304,10 +309,7 @@ def paired_ratio_bootstrap(
             stats = _resampled_ratios(sa, ca, r, seed) - _resampled_ratios(sb, cb, r, seed)
         stats = stats[np.isfinite(stats)]
         if stats.size:
-            low, high = _percentiles(stats, confidence)
-            stats = np.where(np.abs(stats) < 1e-12, 0.0, stats)
-            below, above = int(np.count_nonzero(stats <= 0)), int(np.count_nonzero(stats >= 0))
-            p = min(1.0, 2.0 * (min(below, above) + 1) / (stats.size + 1))
+            low, high, p = _interval_and_p(stats, confidence)
     return PairedBootstrap(estimate, low, high, p, float(confidence), r, int(sa.size), float(ca.sum()))
 
 
