@@ -5,7 +5,6 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 
 from .camera import CameraRenderer, apply_dex_noise
@@ -26,7 +25,7 @@ from .hand_execution import FloatingHandConfig, FloatingHandExecutor, FloatingHa
 from .ik import PandaIK
 from .object_pool import ObjectPool
 from .objects import ObjectLoadConfig
-from .pick_v0 import PrivilegedObject, cell_action_space, cell_observation_space, observe_cell
+from .pick_v0 import CellEnv, cell_action_space, cell_observation_space, observe_cell
 from .protocol import ClutterRemovalRound
 from .scene import CAMERA_NAME, CellLayout
 from .simulation import CellSimulation
@@ -47,7 +46,7 @@ def is_no_grasp(action: np.ndarray) -> bool:
     return a.size > 0 and bool(np.all(np.isnan(a)))
 
 
-class ZeroGraspClutterRemovalEnv(gym.Env):
+class ZeroGraspClutterRemovalEnv(CellEnv):
     """Clear a pile or packed scene of household objects; one step = one grasp.
 
     ## Description
@@ -113,8 +112,6 @@ class ZeroGraspClutterRemovalEnv(gym.Env):
     ## Version History
     * v0: initial version.
     """
-
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 
     def __init__(
         self,
@@ -214,9 +211,7 @@ class ZeroGraspClutterRemovalEnv(gym.Env):
             obj = self.round.objects[other - 1]
             if not obj.removed:
                 obj.success = obj.removed = True
-        for lab in self.round.objects:
-            if lab.removed and lab.label - 1 not in self.sim.removed:
-                self.sim.remove_object(lab.label - 1)
+        self._remove_finished_objects()
         try:
             self._settle_and_remove_outside()
         except PhysicsError:
@@ -228,26 +223,10 @@ class ZeroGraspClutterRemovalEnv(gym.Env):
         self._obs = self._observe()
         return self._obs, float(success), self.round.done, False, self._info(rec)
 
-    def render(self):
-        if self.render_mode == "rgb_array":
-            return None if self._obs is None else self._obs["rgb"].copy()
-        return None
-
-    def close(self):
-        self._close_renderer()
-        self.sim = None
-
-    # ------------------------------------------------------------- privileged
-    def privileged_objects(self) -> list[PrivilegedObject]:
-        """PRIVILEGED simulator ground truth of the objects still on the table (oracle only)."""
-        if self.sim is None or self.round is None:
-            raise ZeroGraspError("call reset() first")
-        return [
-            PrivilegedObject(lab, self.sim.objects[lab - 1].name, self.sim.objects[lab - 1], self.sim.object_pose(lab - 1))
-            for lab in self.round.remaining_labels
-        ]
-
     # ------------------------------------------------------------------ helpers
+    def _bookkeeping(self) -> ClutterRemovalRound | None:
+        return self.round
+
     def _execute(self, grasp: Grasp) -> tuple[bool, str | None, int | None, list[int]]:
         """Run the grasp; (success, failure reason, label it counts against, other cleared labels)."""
         sim = self.sim
@@ -287,11 +266,6 @@ class ZeroGraspClutterRemovalEnv(gym.Env):
                 self.sim.remove_object(i)
             if not out:
                 return
-
-    def _close_renderer(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
 
     def _observe(self) -> dict:
         noise = (lambda depth: apply_dex_noise(depth, self.np_random)) if self.depth_noise else None

@@ -25,7 +25,7 @@ from .protocol import PickProtocol
 from .scene import CAMERA_NAME, CellLayout
 from .simulation import CellSimulation
 
-__all__ = ["PrivilegedObject", "ZeroGraspPickEnv", "cell_action_space", "cell_observation_space", "observe_cell"]
+__all__ = ["CellEnv", "PrivilegedObject", "ZeroGraspPickEnv", "cell_action_space", "cell_observation_space", "observe_cell"]
 
 
 @dataclass(frozen=True)
@@ -97,7 +97,55 @@ def observe_cell(sim, renderer: CameraRenderer, robot: str, depth_noise=None) ->
     }
 
 
-class ZeroGraspPickEnv(gym.Env):
+class CellEnv(gym.Env):
+    """What the cell's envs share: rendering, closing, the privileged ground truth, and taking
+    objects the bookkeeping has removed out of the simulation.
+
+    Subclasses set ``sim``, ``_renderer``, ``_obs`` and ``render_mode`` and implement
+    :meth:`_bookkeeping` (the protocol object with ``objects`` and ``remaining_labels``).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+
+    def _bookkeeping(self):
+        """The episode's protocol (``objects``, ``remaining_labels``), None before ``reset``."""
+        raise NotImplementedError
+
+    def render(self):
+        if self.render_mode == "rgb_array":
+            return None if self._obs is None else self._obs["rgb"].copy()
+        return None
+
+    def close(self):
+        self._close_renderer()
+        self.sim = None
+
+    def privileged_objects(self) -> list[PrivilegedObject]:
+        """PRIVILEGED simulator ground truth (true meshes and poses) of the remaining objects.
+
+        Only the ``oracle`` baseline may use this; a real robot has no such access.
+        """
+        book = self._bookkeeping()
+        if self.sim is None or book is None:
+            raise ZeroGraspError("call reset() first")
+        return [
+            PrivilegedObject(lab, self.sim.objects[lab - 1].name, self.sim.objects[lab - 1], self.sim.object_pose(lab - 1))
+            for lab in book.remaining_labels
+        ]
+
+    def _remove_finished_objects(self) -> None:
+        """Objects the bookkeeping has removed leave the simulation."""
+        for obj in self._bookkeeping().objects:
+            if obj.removed and obj.label - 1 not in self.sim.removed:
+                self.sim.remove_object(obj.label - 1)
+
+    def _close_renderer(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+class ZeroGraspPickEnv(CellEnv):
     """A Franka Panda picks objects from clutter into a bin; one step = one grasp attempt.
 
     ## Description
@@ -167,8 +215,6 @@ class ZeroGraspPickEnv(gym.Env):
     ## Version History
     * v0: initial version.
     """
-
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 
     def __init__(
         self,
@@ -281,39 +327,17 @@ class ZeroGraspPickEnv(gym.Env):
                 self.protocol.mark_removed(other, success=True)
         for other in lost:  # knocked off the table or out of the camera's pick area for good
             self.protocol.mark_removed(other, success=False, reason="left_pick_area")
-        # Objects that used up their attempts leave the cell.
-        for obj in self.protocol.objects:
-            if obj.removed and obj.label - 1 not in self.sim.removed:
-                self.sim.remove_object(obj.label - 1)
+        self._remove_finished_objects()  # e.g. objects that used up their attempts
         self.last_execution = result
         self._obs = self._observe()
         reward = float(len(picked))
         terminated = self.protocol.done
         return self._obs, reward, terminated, False, self._info(rec)
 
-    def render(self):
-        if self.render_mode == "rgb_array":
-            return None if self._obs is None else self._obs["rgb"].copy()
-        return None
-
-    def close(self):
-        self._close_renderer()
-        self.sim = None
-
-    # ------------------------------------------------------------- privileged
-    def privileged_objects(self) -> list[PrivilegedObject]:
-        """PRIVILEGED simulator ground truth (true meshes and poses) of the remaining objects.
-
-        Only the ``oracle`` baseline may use this; a real robot has no such access.
-        """
-        if self.sim is None or self.protocol is None:
-            raise ZeroGraspError("call reset() first")
-        return [
-            PrivilegedObject(lab, self.sim.objects[lab - 1].name, self.sim.objects[lab - 1], self.sim.object_pose(lab - 1))
-            for lab in self.protocol.remaining_labels
-        ]
-
     # ------------------------------------------------------------------ helpers
+    def _bookkeeping(self) -> PickProtocol | None:
+        return self.protocol
+
     def _reset_robot(self) -> None:
         if self.robot == "panda":
             self.sim.reset_robot()
@@ -328,11 +352,6 @@ class ZeroGraspPickEnv(gym.Env):
             self.sim.remove_object(result.grasped_object)
         self.sim.settle([i for i in range(self.sim.num_objects) if i not in self.sim.removed], 2.0)
         return result, result.failure_reason
-
-    def _close_renderer(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
 
     def _observe(self) -> dict:
         cfg, focal = self.depth_noise, self.layout.camera.focal_px
