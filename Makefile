@@ -30,7 +30,7 @@ demo: setup
 	$(VENV)/bin/rerun rrd verify runs/demo.rrd
 
 test: setup
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q -n 2 --dist loadfile tests
 
 benchmark: setup
 	$(PY) -m zerograsp_env.evaluation.benchmark --json runs/benchmark.json

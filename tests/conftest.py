@@ -60,40 +60,43 @@ def rng():
 
 
 def _tiny_data_config():
+    from policy.data.executed_labels import ExecutedLabelConfig
     from policy.data.generate import GenerateConfig
     from policy.data.library import LibraryConfig
     from policy.data.object_labels import ObjectLabelConfig
+    from policy.data.object_sets import ObjectSetConfig
     from policy.data.object_store import ObjectStoreConfig
     from policy.data.scenes import SceneConfig
 
     return GenerateConfig(
         seed=1,
-        library=LibraryConfig(num_objects=44, families=("box", "can", "bottle", "composite")),
-        scene=SceneConfig(objects_range=(3, 4), views=1, width=320, height=240),
-        # fewer grasp seeds than the default 256: the candidate
-        # collision filter dominates the suite's time
-        objects=ObjectStoreConfig(labels=ObjectLabelConfig(grasp_points=96), max_validated=24),
+        object_set=ObjectSetConfig(library=LibraryConfig(num_objects=44, families=("box", "can", "bottle", "composite"))),
+        # 4 train scenes: cell, pile, packed, cell; both cameras (the side view is GIGA's 640 x 480)
+        scene=SceneConfig(objects_range=(3, 4), width=320, height=240),
+        # 10 executed tries per object in one rest pose (the default: 2 x 32)
+        objects=ObjectStoreConfig(labels=ObjectLabelConfig(surface_points=4096, sdf_samples=1024),
+                                  trials=ExecutedLabelConfig(rest_poses=1, candidates_per_pose=10)),
         scenes_per_shard=2,
     )
 
 
-TINY_DATA = _tiny_data_config()
-
-
 @pytest.fixture(scope="session")
 def tiny_data_config():
-    """The :class:`~policy.data.generate.GenerateConfig` of :func:`tiny_dataset`."""
-    return TINY_DATA
+    """The :class:`~policy.data.generate.GenerateConfig` of :func:`tiny_dataset`.
+
+    Built here, not at import, so that collecting the suite (and every test that does not use
+    the tiny dataset) does not import the dataset pipeline or depend on its settings."""
+    return _tiny_data_config()
 
 
 @pytest.fixture(scope="session")
-def tiny_dataset(tmp_path_factory):
+def tiny_dataset(tmp_path_factory, tiny_data_config):
     """A generated dataset on tiny settings: 4 train scenes (2 shards), 2 val scenes."""
     from policy.data.generate import generate
 
     root = tmp_path_factory.mktemp("zg")
-    stats = generate(root, 4, "train", TINY_DATA, workers=1, backend="local", progress=False)
-    generate(root, 2, "val", TINY_DATA, workers=1, backend="local", progress=False)
+    stats = generate(root, 4, "train", tiny_data_config, workers=1, backend="local", progress=False)
+    generate(root, 2, "val", tiny_data_config, workers=1, backend="local", progress=False)
     return root, stats
 
 

@@ -168,7 +168,7 @@ COMMANDS = {
     "policy.data.library": "zerograsp-library",
     "policy.data.generate": "zerograsp-generate",
     "policy.data.preview": "zerograsp-preview",
-    "policy.data.label_quality": "zerograsp-label-quality",
+    "zerograsp_env.evaluation.label_quality": "zerograsp-label-quality",
     "policy.train": "zerograsp-train",
     "policy.weights": "zerograsp-export-weights",
 }
@@ -191,7 +191,7 @@ def test_python_dash_m_runs_the_command_under_its_script_name(module, capsys, mo
      "--data --config --out --threads --steps --warmup-steps --val-every --val-scenes --resume --device"),
     ("policy.weights", "--checkpoint --out"),
     ("policy.data.preview", "--data --split --out --scenes"),
-    ("policy.data.label_quality", "--data --split --grasps --seed --json"),
+    ("zerograsp_env.evaluation.label_quality", "--data --split --grasps --robots --seed --json"),
     ("policy.data.library", "--out --workers --num-objects --seed --no-decompose --preview"),
 ])
 def test_documented_options_exist(module, documented):
@@ -214,10 +214,12 @@ def test_train_and_generate_options_fill_their_configs():
     # Defaults give the default data config (resuming a dataset compares it); options reach the nested ones.
     assert generate_config_from_args(generate_parser().parse_args(["--out", "o", "--scenes", "1"])) == GenerateConfig()
     cfg = generate_config_from_args(generate_parser().parse_args([
-        "--out", "o", "--scenes", "1", "--seed", "4", "--views", "1", "--width", "320", "--library-size", "22",
-        "--max-validated", "10", "--objects-range", "2-3"]))
-    assert (cfg.seed, cfg.scene.views, cfg.scene.width, cfg.scene.objects_range) == (4, 1, 320, (2, 3))
-    assert cfg.library.num_objects == 22 and cfg.library.seed == 0 and cfg.objects.max_validated == 10
+        "--out", "o", "--scenes", "1", "--seed", "4", "--cameras", "side", "--width", "320", "--library-size", "22",
+        "--candidates-per-pose", "10", "--objects-range", "2-3", "--pile-dir", "p", "--kinds", "pile,packed"]))
+    assert (cfg.seed, cfg.scene.cameras, cfg.scene.width, cfg.scene.objects_range) == (4, ("side",), 320, (2, 3))
+    assert cfg.scene.kinds == ("pile", "packed") and cfg.object_set.pile_dir == "p"
+    assert cfg.object_set.library.num_objects == 22 and cfg.object_set.library.seed == 0
+    assert cfg.objects.trials.candidates_per_pose == 10
 
 
 @pytest.mark.parametrize("module, argv, message", [
@@ -227,7 +229,7 @@ def test_train_and_generate_options_fill_their_configs():
     ("policy.data.library", ["--out", "x", "--families", "box,spoon"], "families must be distinct names"),
     ("policy.data.library", ["--out", "x", "--workers", "0"], "--workers must be >= 1, got 0"),
     ("policy.data.preview", ["--data", "nowhere"], "nowhere has no manifest.json"),
-    ("policy.data.label_quality", ["--data", "x", "--grasps", "0"], "--grasps must be >= 1, got 0"),
+    ("zerograsp_env.evaluation.label_quality", ["--data", "x", "--grasps", "0"], "--grasps must be >= 1, got 0"),
     ("policy.train", ["--data", "x"], "error: --data DIR and --out DIR are required"),
     ("policy.train", ["--data", "x", "--out", "y", "--config", "huge"], "invalid choice: 'huge'"),
     ("policy.train", ["--data", "x", "--out", "y", "--steps", "many"], "argument --steps: invalid int value"),

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import multiprocessing
 import subprocess
 import sys
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -147,8 +149,12 @@ def test_max_concavity_bounds_the_phantom_wall_of_a_large_bowl(fresh_cache):
     profile = np.vstack([[0.0, 0.0], outer[1:], inner[:-1], [0.0, 0.004]])
     bowl = trimesh.creation.revolve(profile, sections=24)
     assert bowl.is_watertight and bowl.volume > 0
-    coarse = convex_decomposition(bowl, threshold=0.05, max_convex_hulls=16)
-    fine = convex_decomposition(bowl, threshold=0.05, max_convex_hulls=16, max_concavity=0.003)
+    # The two CoACD runs are independent and single-threaded (~10 s and ~20 s): the coarse one
+    # runs in a spawned process (it inherits the fresh cache) while this one runs the fine one.
+    with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        coarse_run = pool.submit(convex_decomposition, bowl, threshold=0.05, max_convex_hulls=16)
+        fine = convex_decomposition(bowl, threshold=0.05, max_convex_hulls=16, max_concavity=0.003)
+        coarse = coarse_run.result()
     assert len(coarse) <= 16 < len(fine) <= 64
     coarse_depth, fine_depth = _phantom_depth_m(bowl, coarse), _phantom_depth_m(bowl, fine)
     assert coarse_depth > 0.006, coarse_depth

@@ -7,12 +7,11 @@ import pytest
 
 from policy.data.dataset import GraspSceneDataset, SceneIndex
 from policy.data.generate import generate, scene_plan
-from policy.data.library import ObjectLibrary
+from policy.data.object_sets import ObjectSet
 from policy.data.shards import Manifest, read_npz
 from zerograsp_env.hand import check_grasps
 from zerograsp_env.camera import depth_to_points_world
 from zerograsp_env.errors import ZeroGraspError
-from zerograsp_env.executor import FAILURE_REASONS
 from zerograsp_env.grasp import Grasp, actions_from_graspnet_array
 
 
@@ -29,6 +28,35 @@ def test_manifest_and_shards(dataset, tiny_data_config):
     assert Manifest(root).shards("val")  # the val split lives beside it
     assert not list((root / "train").glob("*.tmp"))
     assert Manifest(root).data["config"] == tiny_data_config.as_dict()
+    index = SceneIndex(root, "train")
+    assert [index.load_scene(i)["kind"] for i in range(4)] == ["cell", "pile", "packed", "cell"]
+    for i in range(4):
+        views = index.load_scene(i)["views"]
+        assert [str(v["camera"]) for v in views] == ["cell", "side"]
+        assert views[0]["depth"].shape == (240, 320) and views[1]["depth"].shape == (480, 640)
+        for v in views:  # clean and noisy depth of the same pixels
+            seen = v["depth"] > 0
+            assert seen.mean() > 0.5 and not np.array_equal(v["depth"], v["depth_noisy"])
+
+
+def test_executed_negatives_are_stored_beside_the_positives(dataset):
+    """Object records keep every try with its outcome; scenes keep which tries are clear, so a
+    scene's negatives are the clear tries that failed."""
+    root, _ = dataset
+    index = SceneIndex(root, "train")
+    positives = negatives = 0
+    for i in range(len(index)):
+        scene = index.load_scene(i)
+        for k, oid in enumerate(scene["object_ids"]):
+            rec = index.object_record(oid)
+            assert set(np.unique(rec["grasp_outcome"])) <= {0, 1, 2, 3}
+            np.testing.assert_array_equal(rec["grasp_physics_ok"] == 1, rec["grasp_outcome"] == 0)
+            clear, ok = scene["objects"][k]["clear"], rec["grasp_physics_ok"] == 1
+            assert clear.shape == ok.shape
+            np.testing.assert_array_equal(scene["objects"][k]["valid_index"], np.nonzero(clear & ok)[0])
+            positives += int((clear & ok).sum())
+            negatives += int((clear & ~ok).sum())
+    assert positives > 0 and negatives > 0
 
 
 def test_masks_and_depth_match_the_ground_truth_surfaces(dataset):
@@ -54,6 +82,9 @@ def test_masks_and_depth_match_the_ground_truth_surfaces(dataset):
 
 
 def test_stored_valid_grasps_are_collision_free_in_the_scene(dataset):
+    """A scene's positives keep the hand clear of the table and the OTHER objects (contact with
+    the grasped object itself was judged by the executed try) and hold the object between the
+    fingers."""
     root, _ = dataset
     index = SceneIndex(root, "train")
     total = 0
@@ -61,37 +92,31 @@ def test_stored_valid_grasps_are_collision_free_in_the_scene(dataset):
         scene = index.load_scene(i)
         rows = scene["grasp_rows"]
         total += len(rows)
-        if not len(rows):
-            continue
-        clouds = []
+        clouds = {}
         for k, oid in enumerate(scene["object_ids"]):
             if scene["placed"][k]:
                 rec = index.object_record(oid)
                 T = scene["poses"][k]
-                clouds.append(rec["points_m"] @ T[:3, :3].T + T[:3, 3])
-        actions = actions_from_graspnet_array(rows)
-        grasps = [Grasp.from_action(a) for a in actions]
-        res = check_grasps(
-            np.array([g.position_world_m for g in grasps]),
-            np.array([g.rotation_world for g in grasps]),
-            np.array([g.width_m for g in grasps]),
-            np.concatenate(clouds),
-            min_points_between_fingers=1,
-        )
-        assert not res.collides.any()
-        assert not res.empty.any()  # the target lies between the fingers
+                clouds[k] = rec["points_m"] @ T[:3, :3].T + T[:3, 3]
+        for row, action in zip(rows, actions_from_graspnet_array(rows)):
+            g = Grasp.from_action(action)
+            k = int(row[16])
+            others = np.concatenate([c for j, c in clouds.items() if j != k] or [np.zeros((0, 3))])
+            args = (g.position_world_m[None], g.rotation_world[None], np.array([g.width_m]))
+            assert not check_grasps(*args, others, min_points_between_fingers=0).collides[0]
+            assert not check_grasps(*args, clouds[k], min_points_between_fingers=1).empty[0]
     assert total > 0
 
 
 def test_torch_style_dataset_items(dataset):
     root, _ = dataset
     ds = GraspSceneDataset(root, "train")
-    assert len(ds) == 4
+    assert len(ds) == 4 * 2  # two views (cameras) per scene
     item = ds[0]
     assert item["objects"], "no visible objects"
     for o in item["objects"]:
         assert o["partial_points"].shape[1] == 3 and o["surface_points"].shape == o["surface_normals"].shape
-        assert o["point_labels"].shape == (len(o["surface_points"]), 11)
+        assert o["point_labels"].shape == (len(o["surface_points"]), 13)
         # camera frame: objects lie in front of the camera
         assert np.all(o["surface_points"][:, 2] > 0.2)
     with pytest.raises(IndexError):
@@ -131,8 +156,8 @@ def _copy_object_records_but(root, out, config, scenes: int, recompute: int) -> 
     import shutil
 
     shutil.copytree(root / "objects", out / "objects")
-    library = ObjectLibrary(config.library)
-    used = sorted({i for s in range(scenes) for i in scene_plan(config, library, "train", s)})
+    objects = ObjectSet(config.object_set)
+    used = sorted({i for s in range(scenes) for i in scene_plan(config, objects, "train", s)[1]})
     names = [f"{object_id}.npz" for object_id in used[:recompute]]
     for name in names:
         (out / "objects" / name).unlink()
@@ -173,36 +198,38 @@ def test_ray_backend_gives_the_same_data(dataset, tmp_path, tiny_data_config, ra
     _assert_same_files(root, tmp_path, ["train/shard_00000.npz", *(f"objects/{n}" for n in recomputed)])
 
 
-def test_label_quality_check_executes_stored_grasps(dataset):
-    from policy.data.label_quality import measure_label_quality
+def test_label_quality_executes_positives_and_negatives_with_hand_and_arm(dataset):
+    from zerograsp_env.evaluation.label_quality import measure_label_quality
 
     root, _ = dataset
-    res = measure_label_quality(root, "train", grasps=3, seed=0, progress=False)
-    n, outcomes = res["executed"], res["outcomes"]
-    assert n == 3 and sum(outcomes.values()) == n
-    assert set(outcomes) <= {"success", *FAILURE_REASONS}
-    assert res["success_rate"] == round(outcomes.get("success", 0) / n, 4)
-    assert res["reachable_fraction"] == round(n / (n + res["unreachable_skipped"]), 4)
+    res = measure_label_quality(root, "train", grasps=2, robots=("hand", "panda"), seed=0, progress=False)
+    for robot in ("hand", "panda"):
+        for cls in ("positives", "negatives"):
+            r = res[robot][cls]
+            assert r["executed"] == 2 and sum(r["outcomes"].values()) == 2
+            assert r["success_rate"] == round(r["outcomes"].get("success", 0) / 2, 4)
+        assert sum(v["executed"] for v in res[robot]["negatives"]["success_rate_by_label"].values()) == 2
+    assert res["panda"]["unreachable_skipped"] >= 0 and "unreachable_skipped" not in res["hand"]
 
 
-def test_label_quality_check_fails_grasps_that_close_on_air(dataset, tmp_path):
-    """Stored grasps moved 15 cm up (above every object) must all come out as empty grasps."""
+def test_label_quality_fails_tries_that_close_on_air(dataset, tmp_path):
+    """Every try moved 15 cm back along its approach (the fingers close before the object) comes
+    out as an empty grasp, positives included."""
     import shutil
 
-    from policy.data.label_quality import measure_label_quality
     from policy.data.shards import write_npz_atomic
+    from zerograsp_env.evaluation.label_quality import measure_label_quality
 
     root, _ = dataset
-    bad = tmp_path / "lifted"
+    bad = tmp_path / "moved_back"
     shutil.copytree(root, bad)
-    for shard in (bad / "train").glob("shard_*.npz"):
-        arrays = read_npz(shard)
-        for key in [k for k in arrays if k.endswith("/grasp_rows")]:
-            arrays[key][:, 15] += 0.15  # translation z (GraspNet row: ..., t (3), object id)
-        write_npz_atomic(shard, arrays)
-    res = measure_label_quality(bad, "train", grasps=2, seed=0, progress=False)
-    assert res["executed"] == 2
-    assert res["outcomes"] == {"empty_grasp": 2} and res["success_rate"] == 0.0
+    for path in (bad / "objects").glob("*.npz"):
+        arrays = read_npz(path)
+        arrays["grasp_centers_m"] = arrays["grasp_centers_m"] - 0.15 * arrays["grasp_rotations"][:, :, 0]
+        write_npz_atomic(path, arrays)
+    res = measure_label_quality(bad, "train", grasps=2, robots=("hand",), seed=0, progress=False)
+    assert res["hand"]["positives"]["outcomes"] == {"empty_grasp": 2}
+    assert res["hand"]["positives"]["success_rate"] == 0.0
 
 
 def test_preview_command_draws_scenes_with_their_grasps(dataset, tmp_path, capsys):

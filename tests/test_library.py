@@ -83,13 +83,21 @@ def test_ids_families_and_splits(library):
     assert len(counts) >= 10 and min(counts.values()) >= 20
     assert library.entry("bottle_0007").family == "bottle"
     assert library.entry("bottle_0007").index == 7
-    split_ids = {s: set(library.ids(s)) for s in SPLITS}
+    # Splits are stratified over all objects; the graspability filter then removes the dropped
+    # ones (most bowls, plates and tori), so a small split may lose a family.
     for s in SPLITS:
-        assert {library.entry(oid).family for oid in split_ids[s]} == set(FAMILIES), s
-    assert sum(len(v) for v in split_ids.values()) == len(ids)
+        assert {e.family for e in entries if e.split == s} == set(FAMILIES), s
+    split_ids = {s: set(library.ids(s)) for s in SPLITS}
+    kept = [e for e in entries if e.graspability != "dropped"]
+    assert {library.entry(oid).family for oid in split_ids["train"]} == set(FAMILIES)
+    assert sum(len(v) for v in split_ids.values()) == len(kept) == len(library.ids()) >= 0.7 * len(ids)
+    assert all(split_ids[e.split] >= {e.object_id} for e in kept)
     assert not (split_ids["train"] & split_ids["val"] or split_ids["train"] & split_ids["test"]
                 or split_ids["val"] & split_ids["test"])
-    assert 0.75 <= len(split_ids["train"]) / len(ids) <= 0.85
+    assert 0.75 <= len(split_ids["train"]) / len(kept) <= 0.85
+    summary = library.graspability_summary()
+    assert sum(c["kept"] + c["rescaled"] for c in summary.values()) == len(kept)
+    assert sum(c["dropped"] for c in summary.values()) == len(ids) - len(kept)
 
 
 def test_bad_ids_and_configs_are_explained(library):
@@ -160,7 +168,9 @@ def test_export_loads_as_object_folder(library, tmp_path):
     assert find_mesh_files(tmp_path / "val") == sorted(paths)
     index = json.loads((tmp_path / "library.json").read_text())
     assert index["splits"]["val"] == library.ids("val")
-    assert {o["object_id"] for o in index["objects"]} == set(library.ids())
+    assert [o["object_id"] for o in index["objects"]] == [e.object_id for e in library.entries]  # dropped too
+    dropped = [o for o in index["objects"] if o["graspability"] == "dropped"]
+    assert dropped and all(o["file"] is None and o["object_id"] not in library.ids() for o in dropped)
     assert index["config"]["seed"] == 0
     by_family = {}
     for p in paths:

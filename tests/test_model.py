@@ -61,17 +61,19 @@ def make_scene(rng: np.random.Generator, n_objects: int) -> dict:
         pts = np.stack([(u[mask] - K[0, 2]) * z / F, (v[mask] - K[1, 2]) * z / F, z], 1)
         n = rng.normal(size=(600, 3))
         n /= np.linalg.norm(n, axis=1, keepdims=True)
-        labels = np.zeros((600, 11), np.float32)
+        labels = np.zeros((600, 13), np.float32)  # policy.data.scenes.POINT_LABEL_FIELDS
         valid = (n[:, 2] < 0.2) & (rng.random(600) < 0.7)
         side = np.cross(n, rng.normal(size=(600, 3)))
         side /= np.linalg.norm(side, axis=1, keepdims=True)
-        labels[valid, 0] = 1.0
-        labels[valid, 1] = rng.uniform(0.3, 1.0, valid.sum())
-        labels[valid, 2:5] = -n[valid]
-        labels[valid, 5:8] = side[valid]
-        labels[valid, 8] = 0.02
-        labels[valid, 9] = min(2 * r + 0.01, 0.08)
-        labels[:, 10] = np.where(valid, 0.4, np.inf)
+        labels[:, 0] = valid  # graspness
+        labels[:, 1] = 1.0  # evidence
+        labels[valid, 2] = rng.uniform(0.3, 1.0, valid.sum())  # best_score
+        labels[valid, 3] = 0.9  # analytic quality
+        labels[valid, 4:7] = -n[valid]
+        labels[valid, 7:10] = side[valid]
+        labels[valid, 10] = 0.02
+        labels[valid, 11] = min(2 * r + 0.01, 0.08)
+        labels[:, 12] = np.where(valid, 0.4, np.inf)
         objects.append({
             "object_id": f"sphere{k}", "label": k + 1,
             "partial_points": pts.astype(np.float32), "partial_colors": rng.random((len(pts), 3)).astype(np.float32),

@@ -1,24 +1,16 @@
-"""Per-object labels: surface, SDF and analytic grasp candidates (policy/data/object_labels.py)."""
+"""Per-object ground truth: surface, SDF and the GraspSet conventions (policy/data/object_labels.py)."""
 
 from __future__ import annotations
+
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from policy.data.object_labels import (
-    GraspSet,
-    ObjectLabelConfig,
-    object_ground_truth,
-    sample_grasp_candidates,
-    signed_distance_m,
-    surface_ground_truth,
-)
-from zerograsp_env.hand import HandGeometry, check_grasps
-from zerograsp_env.builtin_objects import builtin_object_asset
+from policy.data.object_labels import GraspSet, ObjectLabelConfig, signed_distance_m, surface_ground_truth
 from zerograsp_env.errors import ZeroGraspError
-from zerograsp_env.hand import PAD_HALF_LENGTH_M
 from zerograsp_env.grasp import actions_from_graspnet_array, matrix_from_quat_wxyz
 from zerograsp_env.objects import make_object_asset
 
@@ -32,7 +24,19 @@ def cube():
 
 @pytest.fixture(scope="module")
 def cube_truth(cube):
-    return object_ground_truth(cube, ObjectLabelConfig(), np.random.default_rng(0))
+    points, normals, sdf_points, sdf = surface_ground_truth(cube, ObjectLabelConfig(), np.random.default_rng(0))
+    return SimpleNamespace(points_m=points, normals=normals, sdf_points_m=sdf_points, sdf_m=sdf)
+
+
+@pytest.fixture(scope="module")
+def grasps():
+    """50 top-down and side grasps of the cube (GraspNet convention, object frame)."""
+    rng = np.random.default_rng(1)
+    n = 50
+    R = Rotation.random(n, random_state=rng).as_matrix()
+    t = rng.uniform(-HALF, HALF, (n, 3))
+    return GraspSet(t, R, rng.uniform(0.01, 0.06, n), rng.uniform(0.0, 0.04, n), rng.uniform(0, 1, n),
+                    np.full(n, 0.4), np.arange(n), rng.integers(0, 2, n).astype(np.int8))
 
 
 def test_surface_points_lie_on_the_cube_with_outward_unit_normals(cube_truth):
@@ -57,76 +61,8 @@ def test_sdf_is_negative_inside_and_matches_the_cube(cube, cube_truth):
     assert np.abs(sdf).max() <= np.sqrt(3) * 0.02 + 1e-6  # within the band / expanded box
 
 
-def test_cube_candidates_are_antipodal_face_to_face_grasps(cube_truth):
-    g = cube_truth.grasps
-    assert len(g) > 500
-    np.testing.assert_allclose(g.widths_m, 2 * HALF, atol=1e-6)
-    np.testing.assert_allclose(g.quality, 1.0, atol=1e-6)
-    assert np.all(g.min_friction == 0.2)
-    assert np.all(g.physics_ok == -1)
-    # Right-handed gripper frames: z = x cross y.
-    R = g.rotations
-    np.testing.assert_allclose(np.einsum("gji,gjk->gik", R, R), np.broadcast_to(np.eye(3), R.shape), atol=1e-9)
-    np.testing.assert_allclose(np.cross(R[:, :, 0], R[:, :, 1]), R[:, :, 2], atol=1e-9)
-    # Contacts: the sampled point p and p + span * y, both on the cube, normals along -+y.
-    p = cube_truth.points_m[g.point_index].astype(float)
-    n = cube_truth.normals[g.point_index].astype(float)
-    y = R[:, :, 1]
-    np.testing.assert_allclose((n * y).sum(axis=1), -1.0, atol=1e-6)
-    q = p + g.widths_m[:, None] * y
-    np.testing.assert_allclose(np.abs(q).max(axis=1), HALF, atol=1e-5)
-    # Both contacts lie on the pads: within the pad length around the TCP along the approach.
-    tcp = g.tcp_positions()
-    along = ((0.5 * (p + q) - tcp) * R[:, :, 0]).sum(axis=1)
-    assert np.all(np.abs(along) <= PAD_HALF_LENGTH_M + 1e-9)
-    assert np.all(np.abs(tcp) <= HALF + 2 * PAD_HALF_LENGTH_M)
-    assert set(np.round(g.depths_m, 3)) <= {0.01, 0.02, 0.03, 0.04}
-
-
-def test_cube_candidates_do_not_collide_with_the_dense_surface(cube_truth):
-    g = cube_truth.grasps
-    res = check_grasps(g.tcp_positions(), g.rotations, g.openings_m(), cube_truth.points_m, table_height_m=None)
-    assert not res.collides.any()
-    assert not res.empty.any()
-
-
-def test_collision_filter_matches_check_grasps_on_a_cup():
-    cup = builtin_object_asset("cup")
-    rng = np.random.default_rng(0)
-    surface = surface_ground_truth(cup, ObjectLabelConfig(), rng)[:2]
-    counts = []
-    tiny = 1e-6  # a hand of paper-thin boxes hardly collides
-    ghost = HandGeometry(pad_thickness_m=tiny, finger_thickness_m=tiny, finger_body_inset_m=0.0, palm_depth_m=tiny,
-                         palm_width_m=tiny, palm_height_m=tiny, wrist_length_m=tiny, wrist_half_width_m=tiny)
-    for hand in (ghost, HandGeometry()):
-        cfg = ObjectLabelConfig(grasp_points=128, hand=hand)
-        g = sample_grasp_candidates(cup, cfg, np.random.default_rng(1), surface=surface)
-        res = check_grasps(g.tcp_positions(), g.rotations, g.openings_m(), surface[0], hand=hand, table_height_m=None)
-        assert not res.collides.any()
-        counts.append(len(g))
-    assert counts[1] < 0.9 * counts[0]  # the real hand does not fit everywhere
-
-
-def test_sphere_widths_are_the_diameter():
-    ball = builtin_object_asset("ball_r25mm")
-    cfg = ObjectLabelConfig(grasp_points=64, angles=6)
-    g = sample_grasp_candidates(ball, cfg, np.random.default_rng(1))
-    assert len(g) > 50
-    # An icosphere (2 subdivisions) is inscribed in the 25 mm sphere: spans a bit under 50 mm.
-    assert np.all((g.widths_m > 0.047) & (g.widths_m <= 0.050 + 1e-9))
-    assert np.all(g.quality > 0.95)
-
-
-def test_cup_candidates_include_grasps_across_the_wall():
-    cup = builtin_object_asset("cup")
-    g = sample_grasp_candidates(cup, ObjectLabelConfig(grasp_points=128), np.random.default_rng(0))
-    assert len(g) > 20
-    assert np.any(g.widths_m < 0.01)  # 6 mm wall
-    assert np.all(g.widths_m <= 0.07 + 1e-9)
-
-
-def test_transformed_round_trip_and_frames(cube_truth):
-    g = cube_truth.grasps.subset(np.arange(50))
+def test_transformed_round_trip_and_frames(grasps):
+    g = grasps
     T = np.eye(4)
     T[:3, :3] = Rotation.from_euler("xyz", [0.3, -0.7, 1.2]).as_matrix()
     T[:3, 3] = [0.5, -0.1, 0.2]
@@ -139,8 +75,8 @@ def test_transformed_round_trip_and_frames(cube_truth):
     np.testing.assert_array_equal(back.point_index, g.point_index)
 
 
-def test_graspnet_rows_match_the_env_tcp_convention(cube_truth):
-    g = cube_truth.grasps.subset(np.arange(40))
+def test_graspnet_rows_match_the_env_tcp_convention(grasps):
+    g = grasps.subset(np.arange(40))
     rows = g.to_graspnet_rows(object_id=7)
     assert rows.shape == (40, 17)
     np.testing.assert_allclose(rows[:, 0], g.quality)
@@ -157,10 +93,10 @@ def test_graspnet_rows_match_the_env_tcp_convention(cube_truth):
 
 
 def test_errors_name_the_bad_values():
-    with pytest.raises(ZeroGraspError, match="angles"):
-        ObjectLabelConfig(angles=0)
-    with pytest.raises(ZeroGraspError, match="depths_m"):
-        ObjectLabelConfig(depths_m=(0.0, 0.02))
+    with pytest.raises(ZeroGraspError, match="surface_points"):
+        ObjectLabelConfig(surface_points=0)
+    with pytest.raises(ZeroGraspError, match="sdf_near_fraction"):
+        ObjectLabelConfig(sdf_near_fraction=0.0)
     with pytest.raises(ValueError, match="widths_m"):
         GraspSet(np.zeros((2, 3)), np.zeros((2, 3, 3)), np.zeros(3), np.zeros(2), np.zeros(2),
                  np.zeros(2), np.zeros(2, int), np.zeros(2, np.int8))
@@ -168,11 +104,10 @@ def test_errors_name_the_bad_values():
 
 
 def test_labels_are_deterministic(cube):
-    cfg = ObjectLabelConfig(surface_points=1024, sdf_samples=256, grasp_points=32, angles=4)
-    a = object_ground_truth(cube, cfg, np.random.default_rng(3))
-    b = object_ground_truth(cube, cfg, np.random.default_rng(3))
-    np.testing.assert_array_equal(a.points_m, b.points_m)
-    np.testing.assert_array_equal(a.sdf_m, b.sdf_m)
-    np.testing.assert_array_equal(a.grasps.centers_m, b.grasps.centers_m)
-    p, n, _, _ = surface_ground_truth(cube, cfg, np.random.default_rng(4))
-    assert not np.array_equal(p, a.points_m)
+    cfg = ObjectLabelConfig(surface_points=1024, sdf_samples=256)
+    a = surface_ground_truth(cube, cfg, np.random.default_rng(3))
+    b = surface_ground_truth(cube, cfg, np.random.default_rng(3))
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    p, _, _, _ = surface_ground_truth(cube, cfg, np.random.default_rng(4))
+    assert not np.array_equal(p, a[0])

@@ -17,7 +17,11 @@ Protocol (VGN / GIGA, REFERENCE.md "Clutter-removal benchmark"), with the arm's 
 4. retreat ``retreat_distance_m`` (10 cm) back along the approach, or straight up when the
    approach is more than ``vertical_retreat_max_angle_deg`` (60 deg) from vertical, still
    squeezing;
-5. success when a finger touches an object and the opening exceeds ``success_opening_fraction``
+5. optionally (``shake_angle_deg`` > 0, the labelling protocol of
+   :mod:`policy.data.executed_labels`; off in the benchmark) shake: ``shake_swings`` swings of
+   the hand about the gripper's z axis (normal to the fingers' plane) through the TCP, each
+   ``0 -> +-shake_angle_deg -> 0`` in ``shake_time_s`` with a cosine profile, alternating sides;
+6. success when a finger touches an object and the opening exceeds ``success_opening_fraction``
    (10 %) of the 0.08 m maximum; else ``slipped`` (something was held after closing) or
    ``empty_grasp``.
 
@@ -31,11 +35,20 @@ from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
+from scipy.spatial.transform import Rotation
 
+from .errors import ZeroGraspError
 from .executor import ExecutionConfig, close_fingers
 from .grasp import Grasp
 from .hand import MAX_OPENING_M
-from .hand_robot import DRIVE_JOINT_NAMES, DRIVE_KP, DRIVE_KV, build_hand_scene_spec, drive_qpos_from_tcp_pose
+from .hand_robot import (
+    DRIVE_EULER_SEQUENCE as _DRIVE_EULER,
+    DRIVE_JOINT_NAMES,
+    DRIVE_KP,
+    DRIVE_KV,
+    build_hand_scene_spec,
+    drive_qpos_from_tcp_pose,
+)
 from .objects import ObjectAsset
 from .scene import CellLayout
 from .simulation import SimulationBase
@@ -73,6 +86,8 @@ class FloatingHandSimulation(SimulationBase):
         finger_bodies = {m.body(n).id for n in _FINGER_BODIES}
         self.hand_geoms = {g for g in range(m.ngeom) if m.geom_bodyid[g] in self.robot_body_ids}
         self.finger_geoms = {g for g in range(m.ngeom) if m.geom_bodyid[g] in finger_bodies}
+        self._is_hand_geom = np.zeros(m.ngeom, dtype=bool)
+        self._is_hand_geom[list(self.hand_geoms)] = True
         mujoco.mj_resetDataKeyframe(m, self.data, m.key("open").id)
         self.park_hand()
 
@@ -112,14 +127,14 @@ class FloatingHandSimulation(SimulationBase):
     # --------------------------------------------------------------- contacts
     def hand_contacts(self) -> list[tuple[int, int]]:
         """(hand geom, other geom) of every current contact of the hand or fingers."""
-        pairs = []
-        for c in self.data.contact[: self.data.ncon]:
-            g1, g2 = int(c.geom1), int(c.geom2)
-            if g1 in self.hand_geoms and g2 not in self.hand_geoms:
-                pairs.append((g1, g2))
-            elif g2 in self.hand_geoms and g1 not in self.hand_geoms:
-                pairs.append((g2, g1))
-        return pairs
+        n = self.data.ncon
+        if n == 0:
+            return []
+        geoms = self.data.contact.geom[:n]
+        own = self._is_hand_geom[geoms]  # (n, 2)
+        first, second = own[:, 0] & ~own[:, 1], own[:, 1] & ~own[:, 0]
+        pairs = np.where(first[:, None], geoms, geoms[:, ::-1])[first | second]
+        return [(int(a), int(b)) for a, b in pairs]
 
     def finger_object_contacts(self) -> dict[int, set[int]]:
         """Object index -> the finger geoms touching it."""
@@ -161,6 +176,10 @@ class FloatingHandConfig:
         allow_contact: A contact during the approach only stops the hand, which then closes
             where it stopped (the benchmark's rule); False: it is a ``collision`` failure
             (the rule of VGN's grasp labelling). A contact at the pre-grasp always fails.
+        shake_angle_deg: Amplitude of the shake after the retreat [deg]; 0 = no shake (the
+            benchmark's protocol).
+        shake_swings: Swings of the shake (each out and back, alternating sides).
+        shake_time_s: Duration of one swing [s].
         record_every_s: Interval of the recorded states (:attr:`FloatingHandResult.qpos`) [s].
     """
 
@@ -175,7 +194,17 @@ class FloatingHandConfig:
     squeeze_time_s: float = ExecutionConfig.squeeze_time_s
     stop_time_s: float = 0.05
     allow_contact: bool = True
+    shake_angle_deg: float = 0.0
+    shake_swings: int = 2
+    shake_time_s: float = 0.25
     record_every_s: float = ExecutionConfig.record_every_s
+
+    def __post_init__(self) -> None:
+        if self.shake_angle_deg < 0.0 or self.shake_swings < 0 or not self.shake_time_s > 0.0:
+            raise ZeroGraspError(
+                f"shake_angle_deg and shake_swings must be >= 0 and shake_time_s > 0, got "
+                f"{self.shake_angle_deg}, {self.shake_swings}, {self.shake_time_s}"
+            )
 
 
 @dataclass
@@ -274,9 +303,11 @@ class FloatingHandExecutor:
         q_to = q_from.copy()
         q_to[:3] += cfg.retreat_distance_m * direction
         self._move_line(q_from, q_to, abort_on_contact=False)
+        if cfg.shake_angle_deg > 0.0 and cfg.shake_swings > 0:
+            self._shake(q_to, grasp.rotation_world[:, 2])
         self._hold(cfg.settle_time_s)
 
-        # ---- 5. success check
+        # ---- 6. success check
         res.opening_m = sim.finger_opening_m
         touched = sim.finger_object_contacts()
         if touched and res.opening_m > threshold:
@@ -328,6 +359,24 @@ class FloatingHandExecutor:
             if abort_on_contact and self._check_collision():
                 return True
         return False
+
+    def _shake(self, q_drive: np.ndarray, axis_world: np.ndarray) -> None:
+        """Swing the hand about ``axis_world`` through the TCP (see the module docstring, 5)."""
+        cfg, sim = self.config, self._sim
+        T0 = np.eye(4)
+        T0[:3, :3] = Rotation.from_euler(_DRIVE_EULER, q_drive[3:]).as_matrix()
+        T0[:3, 3] = q_drive[:3]
+        n = max(1, int(round(cfg.shake_time_s / sim.model.opt.timestep)))
+        amplitude = np.radians(cfg.shake_angle_deg)
+        unit = np.asarray(axis_world, dtype=float) / np.linalg.norm(axis_world)
+        T = T0.copy()
+        for s in range(cfg.shake_swings):
+            sign = 1.0 if s % 2 == 0 else -1.0
+            for k in range(1, n + 1):
+                angle = sign * amplitude * 0.5 * (1.0 - np.cos(2.0 * np.pi * k / n))
+                T[:3, :3] = Rotation.from_rotvec(angle * unit).as_matrix() @ T0[:3, :3]
+                sim.set_hand_target(drive_qpos_from_tcp_pose(T))
+                self._step()
 
     def _close(self) -> None:
         """The arm's closing and squeeze (:func:`zerograsp_env.executor.close_fingers`)."""

@@ -46,6 +46,7 @@ from .robot_description import HAND_FRAME, TCP_FRAME, mujoco_ready_urdf
 from .scene import CellLayout, build_cell_spec
 
 __all__ = [
+    "DRIVE_EULER_SEQUENCE",
     "DRIVE_JOINT_NAMES",
     "DRIVE_KP",
     "DRIVE_KV",
@@ -64,7 +65,8 @@ HAND_LINKS = (HAND_FRAME, TCP_FRAME, "panda_leftfinger", "panda_rightfinger")
 #: 3 hinges (intrinsic ZXY Euler angles of the hand [rad]).
 DRIVE_JOINT_NAMES = ("hand_x", "hand_y", "hand_z", "hand_rz", "hand_rx", "hand_ry")
 _HINGE_AXES = ((0.0, 0.0, 1.0), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0))
-_EULER_SEQUENCE = "ZXY"  # scipy: upper case = intrinsic, matching the hinge order
+#: Euler sequence of the drive's three hinges (scipy: upper case = intrinsic, matching the hinge order).
+DRIVE_EULER_SEQUENCE = "ZXY"
 #: Position-servo stiffness [N/m] x3, [N m/rad] x3.
 DRIVE_KP = np.array([5000.0, 5000.0, 5000.0, 500.0, 500.0, 500.0])
 #: Servo damping [N s/m] x3, [N m s/rad] x3 (about critical with the hand's ~0.8 kg and the
@@ -155,7 +157,7 @@ def drive_qpos_from_tcp_pose(T_world_tcp: np.ndarray) -> np.ndarray:
     with warnings.catch_warnings():
         # At the singularity scipy sets the last angle to 0; the rotation is still exact.
         warnings.filterwarnings("ignore", message="Gimbal lock detected")
-        euler = Rotation.from_matrix(T[:3, :3]).as_euler(_EULER_SEQUENCE)
+        euler = Rotation.from_matrix(T[:3, :3]).as_euler(DRIVE_EULER_SEQUENCE)
     return np.concatenate([T[:3, 3], euler])
 
 

@@ -8,7 +8,7 @@ the ZeroGrasp network consumes and regresses, all in the CAMERA frame (OpenCV ax
 * ``partial_colors`` (P, 3) in [0, 1],
 * ``surface_points`` / ``surface_normals`` (N, 3): the complete surface (ground truth),
 * ``sdf_points`` (M, 3) / ``sdf`` (M,): signed distance samples near the surface,
-* ``point_labels`` (N, 11): per surface point grasp label (``scenes.POINT_LABEL_FIELDS``;
+* ``point_labels`` (N, 13): per surface point grasp label (``scenes.POINT_LABEL_FIELDS``;
   approach and closing directions rotated into the camera frame),
 * ``visible_fraction``, ``object_id``, ``family``,
 
@@ -52,7 +52,7 @@ class SceneIndex:
             raise ZeroGraspError(f"{self.root} has no shards for split {split!r}; found splits {list(manifest.data.get('shards', {}))}")
         self.split = split
         self.config = manifest.data["config"]
-        self.views = int(self.config["scene"]["views"])
+        self.views = len(self.config["scene"]["cameras"])
         self._entries = [(name, j) for name in sorted(shards) for j in range(len(shards[name]["scenes"]))]
         self._load_shard = lru_cache(maxsize=2)(lambda name: read_npz(self.root / split / name))
         self._load_object = lru_cache(maxsize=512)(lambda oid: load_object_record(self.root, oid))
@@ -61,8 +61,9 @@ class SceneIndex:
         return len(self._entries)
 
     def load_scene(self, i: int) -> dict:
-        """Scene ``i`` as numpy arrays: poses, placed, object_ids, grasp_rows (world), views,
-        objects (per object: valid_index, point_labels)."""
+        """Scene ``i`` as numpy arrays: kind, poses, placed, object_ids, grasp_rows (world), views
+        (each with its ``camera`` name), objects (per object: valid_index of the scene's
+        positives, clear mask of its tries, point_labels)."""
         name, j = self._entries[i]
         z = self._load_shard(name)
         p = f"s{j:03d}/"
@@ -73,9 +74,11 @@ class SceneIndex:
             "families": [str(x) for x in z[p + "families"]],
             "poses": z[p + "poses"],
             "placed": z[p + "placed"],
+            "kind": str(z[p + "kind"]),
             "grasp_rows": z[p + "grasp_rows"].astype(np.float64),
             "objects": [
-                {"valid_index": z[p + f"o{k}/valid_index"], "point_labels": z[p + f"o{k}/point_labels"].astype(np.float32)}
+                {"valid_index": z[p + f"o{k}/valid_index"], "clear": z[p + f"o{k}/clear"],
+                 "point_labels": z[p + f"o{k}/point_labels"].astype(np.float32)}
                 for k in range(len(ids))
             ],
             "views": [],
@@ -96,7 +99,8 @@ class GraspSceneDataset(Dataset):
     Args:
         root: Dataset directory.
         split: Split name.
-        noisy_depth: Use the stereo-like noisy depth (True) or the clean one.
+        noisy_depth: Use the noisy depth (True: stereo-like for the cell camera, dex for the
+            side view) or the clean one.
         max_partial_points: Subsample each object's observed points to at most this many.
         min_visible_pixels: Skip objects with fewer visible pixels in the view.
         seed: Seed of the subsampling (deterministic per item).
@@ -136,8 +140,8 @@ class GraspSceneDataset(Dataset):
             T = T_cam_world @ scene["poses"][k]  # object -> camera
             R, t = T[:3, :3], T[:3, 3]
             labels = scene["objects"][k]["point_labels"].copy()
-            labels[:, 2:5] = labels[:, 2:5] @ R.T
-            labels[:, 5:8] = labels[:, 5:8] @ R.T
+            labels[:, 4:7] = labels[:, 4:7] @ R.T  # approach
+            labels[:, 7:10] = labels[:, 7:10] @ R.T  # closing
             objects.append(
                 {
                     "object_id": oid,

@@ -4,10 +4,15 @@ Example (``zerograsp-generate``, or ``python -m policy.data.generate``)::
 
     zerograsp-generate --out data/zg --scenes 2000 --split train --workers 2
 
+Objects: the procedural library, plus the clutter-removal benchmark's household train
+objects when ``--pile-dir`` / ``--packed-dir`` name their folders (``pile/train`` and
+``packed/train``; :mod:`policy.data.object_sets`, a held-out ``val`` part of each).
+
 Two phases, both parallel and resumable: (1) per-object ground truth of every object the
-requested scenes use (``objects/<id>.npz``: surface, SDF, physics-validated grasps), (2) the
-scenes, ``--scenes-per-shard`` per shard file (``<split>/shard_00000.npz``, written
-atomically). The manifest records the configuration; running the same command again skips
+requested scenes use (``objects/<id>.npz``: surface, SDF and executed grasp tries, positives and
+negatives, :mod:`policy.data.executed_labels`), (2) the scenes (``cell`` / ``pile`` / ``packed``
+round-robin, one view per camera, clean and noisy depth, :mod:`policy.data.scenes`),
+``--scenes-per-shard`` per shard file (``<split>/shard_00000.npz``, written atomically). The manifest records the configuration; running the same command again skips
 what exists and writes what is missing. Scene ``i`` of a split is seeded from
 ``(--seed, split, i)``, so any backend and any number of workers give the same data.
 """
@@ -15,6 +20,7 @@ what exists and writes what is missing. Scene ``i`` of a split is seeded from
 from __future__ import annotations
 
 import argparse
+import functools
 import hashlib
 import json
 import time
@@ -27,7 +33,9 @@ from zerograsp_env.cli import add_config_arguments, command, config_from_args, c
 from zerograsp_env.errors import ZeroGraspError
 from zerograsp_env.parallel import BACKENDS, run_tasks
 
-from .library import LibraryConfig, ObjectLibrary
+from .executed_labels import OUTCOMES, ExecutedLabelConfig
+from .library import LibraryConfig
+from .object_sets import ObjectSet, ObjectSetConfig
 from .object_store import ObjectStoreConfig, ensure_object_record, load_object_record
 from .scenes import SceneConfig, render_scene, scene_grasp_labels
 from .shards import Manifest, is_complete_npz, write_npz_atomic
@@ -43,14 +51,14 @@ class GenerateConfig:
 
     Attributes:
         seed: Base seed of the scenes.
-        library: The object library (ids, splits, shapes).
+        object_set: The objects (procedural library and benchmark train folders).
         scene: Scene composition and rendering.
         objects: Per-object labels.
         scenes_per_shard: Scenes stored per shard file.
     """
 
     seed: int = 0
-    library: LibraryConfig = field(default_factory=LibraryConfig)
+    object_set: ObjectSetConfig = field(default_factory=ObjectSetConfig)
     scene: SceneConfig = field(default_factory=SceneConfig)
     objects: ObjectStoreConfig = field(default_factory=ObjectStoreConfig)
     scenes_per_shard: int = 8
@@ -73,51 +81,74 @@ def _seed(*parts) -> int:
     return int.from_bytes(hashlib.sha256(repr(parts).encode()).digest()[:8], "little")
 
 
-def scene_plan(config: GenerateConfig, library: ObjectLibrary, split: str, index: int) -> list[str]:
-    """Object ids of scene ``index`` of ``split`` (deterministic)."""
+def scene_plan(config: GenerateConfig, objects: ObjectSet, split: str, index: int) -> tuple[str, list[str]]:
+    """Kind and object ids of scene ``index`` of ``split`` (deterministic).
+
+    A ``pile`` scene draws from the library and the pile objects, ``packed`` from the library
+    and the packed objects, ``cell`` from all.
+    """
+    kinds = config.scene.kinds
+    kind = kinds[index % len(kinds)]
+    families = {"pile": ("library", "pile"), "packed": ("library", "packed")}.get(kind, (None,))
+    ids = sorted({i for f in families for i in objects.ids(split, f)})
+    if not ids:
+        raise ZeroGraspError(f"split {split!r} has no objects for {kind} scenes")
     rng = np.random.default_rng(_seed(config.seed, split, index, "objects"))
-    ids = library.ids(split)
     lo, hi = config.scene.objects_range
     n = int(rng.integers(lo, hi + 1))
-    return [ids[i] for i in rng.choice(len(ids), size=min(n, len(ids)), replace=False)]
+    return kind, [ids[i] for i in rng.choice(len(ids), size=min(n, len(ids)), replace=False)]
+
+
+@functools.lru_cache(maxsize=2)
+def _object_set(config: ObjectSetConfig) -> ObjectSet:
+    """One :class:`ObjectSet` per configuration and process (its graspability filter reads every
+    library mesh once, a few seconds, which every shard task would otherwise repeat)."""
+    return ObjectSet(config)
 
 
 def _object_task(root: str, config: GenerateConfig, object_id: str) -> dict:
-    library = ObjectLibrary(config.library)
+    objects = _object_set(config.object_set)
     return ensure_object_record(
-        root, object_id, lambda: library.asset(object_id), config.objects, _seed(config.library.seed, object_id, "labels")
+        root, object_id, lambda: objects.asset(object_id), config.objects,
+        _seed(config.object_set.library.seed, object_id, "labels"),
     )
 
 
 def _shard_task(root: str, config: GenerateConfig, split: str, shard: int, scene_indices: list[int]) -> dict:
     """Render and label the scenes of one shard and write it atomically."""
     t0 = time.perf_counter()
-    library = ObjectLibrary(config.library)
+    objects = _object_set(config.object_set)
     arrays: dict[str, np.ndarray] = {}
-    n_grasps = 0
+    n_pos = n_neg = 0
     for j, index in enumerate(scene_indices):
-        ids = scene_plan(config, library, split, index)
+        kind, planned = scene_plan(config, objects, split, index)
         rng = np.random.default_rng(_seed(config.seed, split, index, "scene"))
-        scene = render_scene([library.asset(i) for i in ids], config.scene, rng)
+        scene = render_scene([objects.asset(i) for i in planned], config.scene, rng, kind)
+        ids = scene["object_ids"]
         records = [load_object_record(root, i) for i in ids]
-        labels = scene_grasp_labels(scene["poses"], scene["placed"], records, config.scene.label_radius_m)
+        labels = scene_grasp_labels(scene["poses"], scene["placed"], records, config.scene)
         p = f"s{j:03d}/"
         arrays[p + "scene_index"] = np.int64(index)
+        arrays[p + "kind"] = np.array(kind)
         arrays[p + "object_ids"] = np.array(ids)
-        arrays[p + "families"] = np.array([library.entry(i).family for i in ids])
+        arrays[p + "families"] = np.array([objects.family(i) for i in ids])
         arrays[p + "poses"] = scene["poses"].astype(np.float64)
         arrays[p + "placed"] = scene["placed"]
         arrays[p + "grasp_rows"] = labels["grasp_rows"].astype(np.float32)
-        for k in range(len(ids)):
+        for k, rec in enumerate(records):
             arrays[p + f"o{k}/valid_index"] = labels["valid_index"][k]
+            arrays[p + f"o{k}/clear"] = labels["clear"][k]
             arrays[p + f"o{k}/point_labels"] = labels["point_labels"][k].astype(np.float16)
+            executed_fail = labels["clear"][k] & (rec["grasp_physics_ok"] != 1)
+            n_neg += int(executed_fail.sum())
         for v, view in enumerate(scene["views"]):
             for key, value in view.items():
                 arrays[p + f"v{v}/{key}"] = value
-        n_grasps += len(labels["grasp_rows"])
+        n_pos += len(labels["grasp_rows"])
     path = Path(root) / split / f"shard_{shard:05d}.npz"
     write_npz_atomic(path, arrays)
-    return {"file": path.name, "scenes": list(map(int, scene_indices)), "valid_grasps": n_grasps, "seconds": round(time.perf_counter() - t0, 2)}
+    return {"file": path.name, "scenes": list(map(int, scene_indices)), "valid_grasps": n_pos,
+            "clear_negatives": n_neg, "seconds": round(time.perf_counter() - t0, 2)}
 
 
 def generate(
@@ -138,10 +169,10 @@ def generate(
     root = Path(out)
     manifest = Manifest(root)
     manifest.check_config(config.as_dict())
-    library = ObjectLibrary(config.library)
+    objects = _object_set(config.object_set)
     t0 = time.perf_counter()
 
-    object_ids = sorted({i for s in range(scenes) for i in scene_plan(config, library, split, s)})
+    object_ids = sorted({i for s in range(scenes) for i in scene_plan(config, objects, split, s)[1]})
     obj_stats = {}
     for _, st in run_tasks(
         _object_task, [(str(root), config, i) for i in object_ids], workers, backend, address, "objects", progress
@@ -170,14 +201,36 @@ def generate(
         "shards": len(shards),
         "objects": len(object_ids),
         "objects_computed_now": sum(s["computed"] for s in obj_stats.values()),
-        "validated_grasps": sum(s["validated"] for s in obj_stats.values()),
-        "held_grasps": sum(s["held"] for s in obj_stats.values()),
+        "executed_tries": sum(s["tries"] for s in obj_stats.values()),
+        "successful_tries": sum(s["successes"] for s in obj_stats.values()),
+        "labelling_core_seconds_now": round(sum(s["label_seconds"] for s in obj_stats.values()), 1),
+        "tries_per_core_second_now": round(sum(s["tries"] for s in obj_stats.values() if s["computed"])
+                                           / max(sum(s["label_seconds"] for s in obj_stats.values()), 1e-9), 3),
+        "success_fraction": round(sum(s["successes"] for s in obj_stats.values())
+                                  / max(sum(s["tries"] for s in obj_stats.values()), 1), 4),
+        "outcomes": {k: sum(s["outcomes"][k] for s in obj_stats.values()) for k in OUTCOMES},
+        "success_fraction_by_family": _by_family(obj_stats, objects),
         "shards_written_now": len(written),
         "scenes_written_now": sum(len(w["scenes"]) for w in written),
         "scene_valid_grasps_written_now": sum(w["valid_grasps"] for w in written),
+        "scene_clear_negatives_written_now": sum(w["clear_negatives"] for w in written),
         "object_phase_s": round(t_objects, 1),
         "wall_time_s": round(wall, 1),
     }
+
+
+def _by_family(obj_stats: dict, objects: ObjectSet) -> dict:
+    """{family: {objects, tries, success_fraction, objects_without_success}} of the labelled objects."""
+    out: dict[str, dict] = {}
+    for oid, st in sorted(obj_stats.items()):
+        f = out.setdefault(objects.family(oid), {"objects": 0, "tries": 0, "successes": 0, "objects_without_success": 0})
+        f["objects"] += 1
+        f["tries"] += st["tries"]
+        f["successes"] += st["successes"]
+        f["objects_without_success"] += int(st["successes"] == 0)
+    for f in out.values():
+        f["success_fraction"] = round(f.pop("successes") / max(f["tries"], 1), 4)
+    return out
 
 
 @dataclass(frozen=True)
@@ -209,16 +262,17 @@ class GenerateCommand:
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``zerograsp-generate`` parser: :class:`GenerateCommand`, and the :class:`GenerateConfig`
-    settings with a command-line form (its own, the scene's, the library's but its seed, the
-    object store's)."""
+    settings with a command-line form (its own, the scene's, the object set's and the library's
+    but their seeds, the executed tries')."""
     p = config_parser(GenerateCommand, prog="zerograsp-generate", description=__doc__.split("\n")[0],
                       choices={"split": SPLITS, "backend": BACKENDS})
     add_config_arguments(p, GenerateConfig)
     add_config_arguments(p, SceneConfig, dest_prefix="scene.")
+    add_config_arguments(p, ObjectSetConfig, exclude=("seed",), dest_prefix="object_set.")
     add_config_arguments(p, LibraryConfig, exclude=("seed",), dest_prefix="library.")
     p.add_argument("--library-size", dest="library.num_objects", type=int, default=argparse.SUPPRESS,
                    help=argparse.SUPPRESS)  # the old name of --num-objects
-    add_config_arguments(p, ObjectStoreConfig, dest_prefix="objects.")
+    add_config_arguments(p, ExecutedLabelConfig, exclude=("hand",), dest_prefix="trials.")
     return p
 
 
@@ -226,9 +280,10 @@ def generate_config_from_args(args: argparse.Namespace) -> GenerateConfig:
     """The :class:`GenerateConfig` of parsed ``zerograsp-generate`` options."""
     return config_from_args(
         GenerateConfig, args,
-        library=config_from_args(LibraryConfig, args, dest_prefix="library."),
+        object_set=config_from_args(ObjectSetConfig, args, dest_prefix="object_set.",
+                                    library=config_from_args(LibraryConfig, args, dest_prefix="library.")),
         scene=config_from_args(SceneConfig, args, dest_prefix="scene."),
-        objects=config_from_args(ObjectStoreConfig, args, dest_prefix="objects."),
+        objects=ObjectStoreConfig(trials=config_from_args(ExecutedLabelConfig, args, dest_prefix="trials.")),
     )
 
 

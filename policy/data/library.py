@@ -16,10 +16,18 @@ colour), so a split folder can be the env's ``object_dir`` (``scale="keep"``: me
 ``<out>/library.json``. :func:`prepare_library` also computes every CoACD decomposition in
 parallel processes, which fills the content-hash cache the env reads.
 
+Graspability filter (:func:`graspability`, thresholds in :class:`GraspabilityConfig`): an object
+is kept if, in some likely stable rest pose of its convex hull, its footprint's minimum caliper
+width fits the Panda hand's top-down grasp (0.07 m) and it is tall enough for the pads; else it is
+uniformly shrunk about its base centre until its narrowest pose fits (``"rescaled"``), or, if that
+needs a scale below ``min_scale`` or leaves it too low, ``"dropped"``: it keeps its id but leaves
+:meth:`ObjectLibrary.ids` and the exports. Results are cached per mesh content on disk.
+
 CLI (``zerograsp-library``, or ``python -m policy.data.library``)::
 
     zerograsp-library --out DIR [--num-objects 330] [--seed 0] [--families box,can] [--workers 2]
         [--no-decompose] [--preview FILE.png]
+    zerograsp-library --summary    # only the graspability table (kept / rescaled / dropped)
 """
 
 from __future__ import annotations
@@ -31,13 +39,14 @@ import json
 import os
 import statistics
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import trimesh
+from scipy.spatial import ConvexHull
 
-from zerograsp_env.cache import atomic_write_bytes
+from zerograsp_env.cache import atomic_write_bytes, cache_dir, content_hash
 from zerograsp_env.cli import add_config_arguments, command, config_from_args, config_parser
 from zerograsp_env.errors import ZeroGraspError
 from zerograsp_env.objects import ObjectAsset, ObjectLoadConfig, load_object_asset, make_object_asset
@@ -45,11 +54,12 @@ from zerograsp_env.parallel import map_tasks
 
 from .shapes import FAMILIES, generate_shape, shape_rgba
 
-__all__ = ["SPLITS", "LibraryCommand", "LibraryEntry", "LibraryConfig", "ObjectLibrary", "decompose_files",
-           "prepare_library", "main"]
+__all__ = ["SPLITS", "Graspability", "GraspabilityConfig", "LibraryCommand", "LibraryEntry", "LibraryConfig",
+           "ObjectLibrary", "decompose_files", "graspability", "prepare_library", "main"]
 
 SPLITS: tuple[str, ...] = ("train", "val", "test")
 _STREAM_SHAPE, _STREAM_DENSITY = 0, 1  # independent random streams per object
+_GRASPABILITY_VERSION = "graspability-v1"  # bump when graspability() changes: old cache entries unused
 
 
 @dataclass(frozen=True)
@@ -61,12 +71,132 @@ class LibraryEntry:
         family: Shape family (one of :data:`policy.data.shapes.FAMILIES`).
         index: Index within the family.
         split: ``"train"``, ``"val"`` or ``"test"``.
+        graspability: ``"kept"``, ``"rescaled"`` or ``"dropped"`` (see :func:`graspability`).
+        scale: Uniform scale applied to the generated shape (1.0 unless rescaled).
     """
 
     object_id: str
     family: str
     index: int
     split: str
+    graspability: str = "kept"
+    scale: float = 1.0
+
+
+@dataclass(frozen=True)
+class GraspabilityConfig:
+    """Thresholds of the graspability filter: top-down grasps of the Panda hand in a rest pose.
+
+    Attributes:
+        max_grasp_width_m: Widest footprint (minimum caliper width, [m]) a top-down grasp can
+            close on: the hand's 0.08 m opening minus 1 cm for approach and pose errors.
+        min_height_m: Lowest object (in its rest pose, [m]) the pads can grip. The pads are
+            17.5 mm long and the fingertips stay a few mm above the table (the grasp metric's
+            3 mm clearance), so an object of height h touches a pad over about h - 3 mm; 1 cm
+            gives at least 7 mm (40 % of the pad) of contact.
+        min_pose_probability: Stable rest poses at least this likely (trimesh's quasi-static
+            drop probability) are considered; the most likely pose always is.
+        min_scale: Smallest uniform scale a too-wide object may be shrunk by; below it, dropped.
+        rescaled_width_fraction: A rescaled object's narrowest footprint becomes this fraction
+            of ``max_grasp_width_m``.
+    """
+
+    max_grasp_width_m: float = 0.07
+    min_height_m: float = 0.01
+    min_pose_probability: float = 0.05
+    min_scale: float = 0.6
+    rescaled_width_fraction: float = 0.95
+
+    def __post_init__(self) -> None:
+        if not (self.max_grasp_width_m > 0 and self.min_height_m >= 0 and 0 <= self.min_pose_probability <= 1
+                and 0 < self.min_scale <= 1 and 0 < self.rescaled_width_fraction <= 1):
+            raise ZeroGraspError(
+                "graspability needs max_grasp_width_m > 0, min_height_m >= 0, 0 <= min_pose_probability <= 1, "
+                f"0 < min_scale <= 1 and 0 < rescaled_width_fraction <= 1, got {self}"
+            )
+
+
+@dataclass(frozen=True)
+class Graspability:
+    """The filter's verdict on one object (:func:`graspability`).
+
+    Attributes:
+        status: ``"kept"`` (graspable as generated), ``"rescaled"`` (graspable once scaled
+            uniformly by ``scale``) or ``"dropped"``.
+        scale: Uniform scale factor to apply (1.0 unless rescaled).
+        min_width_m: Smallest top-down grasp width (minimum caliper width of the footprint)
+            over the considered rest poses, before scaling [m].
+        reason: One line on why, e.g. the deciding pose's width and height.
+    """
+
+    status: str
+    scale: float
+    min_width_m: float
+    reason: str
+
+
+def _min_caliper_width(points_xy: np.ndarray) -> float:
+    """Minimum width of a 2D point set [m]: over the edges of its convex hull (rotating
+    calipers: the narrowest strip has one side on a hull edge), the farthest hull point from
+    the edge's line."""
+    p = points_xy[ConvexHull(points_xy).vertices]
+    edges = np.roll(p, -1, axis=0) - p
+    normals = np.stack([-edges[:, 1], edges[:, 0]], axis=1) / np.linalg.norm(edges, axis=1, keepdims=True)
+    return float(np.abs(np.einsum("ek,epk->ep", normals, p[None] - p[:, None])).max(axis=1).min())
+
+
+def graspability(mesh: trimesh.Trimesh, config: GraspabilityConfig = GraspabilityConfig()) -> Graspability:
+    """Can the Panda hand grasp ``mesh`` top-down in one of its stable rest poses?
+
+    The rest poses are those of the convex hull on a plane (``trimesh.poses.compute_stable_poses``
+    with the mesh's centre of mass, deterministic: no sampling), with probability at least
+    ``config.min_pose_probability`` (always the likeliest). In each pose the hull rests on
+    z = 0; its footprint (vertices projected on the table) gives the grasp width, its minimum
+    caliper width, and the pose its height. A pose is graspable if width <= ``max_grasp_width_m``
+    and height >= ``min_height_m``. Not graspable in any pose: the shape is shrunk uniformly
+    (the poses do not change) by ``f = rescaled_width_fraction * max_grasp_width_m / min width``
+    if ``min_scale <= f < 1`` and some pose is graspable once scaled; else it is dropped.
+
+    Args:
+        mesh: Watertight surface in [m] (any frame).
+        config: Thresholds.
+    """
+    hull = mesh.convex_hull
+    center = mesh.center_mass if mesh.is_volume else hull.center_mass
+    transforms, probs = trimesh.poses.compute_stable_poses(hull, center_mass=center, sigma=0.0, n_samples=1, seed=0)
+    considered = transforms[(probs >= config.min_pose_probability) | (np.arange(len(probs)) == 0)]
+    v = np.einsum("pij,nj->pni", considered[:, :3, :3], hull.vertices)  # rotated hull, per pose
+    heights = np.ptp(v[:, :, 2], axis=1)
+    widths = np.array([_min_caliper_width(pose[:, :2]) for pose in v])
+    w_min = float(widths.min())
+    max_w, min_h = config.max_grasp_width_m, config.min_height_m
+    ok = (widths <= max_w) & (heights >= min_h)
+    if ok.any():
+        i = int(np.flatnonzero(ok)[0])
+        return Graspability("kept", 1.0, w_min, f"rest pose {i}: width {widths[i]:.4f} m, height {heights[i]:.4f} m")
+    f = config.rescaled_width_fraction * max_w / w_min
+    summary = f"narrowest of {len(widths)} rest poses {w_min:.4f} m wide; heights {np.round(heights, 4).tolist()} m"
+    if f >= 1.0:
+        return Graspability("dropped", 1.0, w_min, f"too low to grip in every pose narrow enough ({summary})")
+    if f < config.min_scale:
+        return Graspability("dropped", 1.0, w_min, f"would need scale {f:.3f} < min_scale ({summary})")
+    if not ((f * widths <= max_w) & (f * heights >= min_h)).any():
+        return Graspability("dropped", 1.0, w_min, f"too low to grip once scaled by {f:.3f} ({summary})")
+    return Graspability("rescaled", float(f), w_min, f"scaled by {f:.3f} ({summary})")
+
+
+def _cached_graspability(mesh: trimesh.Trimesh, config: GraspabilityConfig) -> Graspability:
+    """:func:`graspability` through the content-hash cache: one small JSON per (mesh, config)."""
+    key = content_hash(_GRASPABILITY_VERSION, trimesh.__version__, np.ascontiguousarray(mesh.vertices).tobytes(),
+                       np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes(),
+                       json.dumps(dataclasses.asdict(config), sort_keys=True))
+    path = cache_dir("graspability") / f"{key}.json"
+    try:
+        return Graspability(**json.loads(path.read_bytes()))
+    except (OSError, ValueError, TypeError):  # missing or unreadable: compute again
+        verdict = graspability(mesh, config)
+        atomic_write_bytes(path, json.dumps(dataclasses.asdict(verdict)).encode())
+        return verdict
 
 
 @dataclass(frozen=True)
@@ -79,6 +209,8 @@ class LibraryConfig:
         split_fractions: (train, val, test) fractions, non-negative, summing to 1.
         density_range_kg_m3: (min, max) uniform density in [kg/m^3], drawn per object.
         families: Shape families to use, a subset of :data:`~policy.data.shapes.FAMILIES`.
+        graspability: Thresholds of the graspability filter (rescale or drop objects the hand
+            cannot grasp top-down); a dict (as in a saved config) is converted.
     """
 
     num_objects: int = 330
@@ -86,8 +218,11 @@ class LibraryConfig:
     split_fractions: tuple[float, float, float] = (0.8, 0.1, 0.1)
     density_range_kg_m3: tuple[float, float] = (300.0, 900.0)
     families: tuple[str, ...] = FAMILIES
+    graspability: GraspabilityConfig = field(default_factory=GraspabilityConfig)
 
     def __post_init__(self) -> None:
+        if isinstance(self.graspability, dict):  # read back from JSON (dataclasses.asdict)
+            object.__setattr__(self, "graspability", GraspabilityConfig(**self.graspability))
         unknown = [f for f in self.families if f not in FAMILIES]
         if unknown or not self.families or len(set(self.families)) != len(self.families):
             raise ZeroGraspError(
@@ -109,8 +244,12 @@ class LibraryConfig:
 class ObjectLibrary:
     """The objects of a :class:`LibraryConfig`, generated on demand (and cached per instance).
 
+    The graspability filter runs lazily, per object, the first time its mesh, entry or status
+    is asked for (:meth:`ids` of a split evaluates that split's objects); verdicts are cached in
+    memory and on disk (``cache_dir("graspability")``, keyed by mesh content and thresholds).
+
     Args:
-        config: Size, seed, splits and densities of the library.
+        config: Size, seed, splits, densities and graspability thresholds of the library.
     """
 
     def __init__(self, config: LibraryConfig = LibraryConfig()) -> None:
@@ -126,66 +265,88 @@ class ObjectLibrary:
             n_train, n_val, n_test = _split_counts(len(ranked), config.split_fractions)
             for rank, oid in enumerate(ranked):
                 split_of[oid] = "test" if rank < n_test else "val" if rank < n_test + n_val else "train"
-        self._entries = [
+        self._entries = [  # identity only; graspability / scale are filled in by entry()
             LibraryEntry(object_id=oid, family=oid.rsplit("_", 1)[0], index=int(oid.rsplit("_", 1)[1]),
                          split=split_of[oid])
             for oid in (f"{config.families[i % n_fam]}_{i // n_fam:04d}" for i in range(config.num_objects))
         ]
         self._by_id = {e.object_id: e for e in self._entries}
-        self._meshes: dict[str, tuple[trimesh.Trimesh, np.ndarray]] = {}
+        self._meshes: dict[str, tuple[trimesh.Trimesh, np.ndarray]] = {}  # as served: rescaled
+        self._graspability: dict[str, Graspability] = {}
 
     @property
     def entries(self) -> list[LibraryEntry]:
-        """All entries, in id order (round-robin over families)."""
-        return list(self._entries)
+        """All entries (dropped ones included), in id order (round-robin over families); this
+        evaluates the graspability of every object."""
+        return [self.entry(e.object_id) for e in self._entries]
 
     def ids(self, split: str | None = None) -> list[str]:
-        """Object ids of one split, or of all objects with ``split=None``.
+        """Object ids of one split, or of all objects with ``split=None``; dropped objects
+        (:func:`graspability`) are left out, so this evaluates the filter for those objects.
 
         Raises:
             ZeroGraspError: Unknown split; the message lists the valid ones.
         """
         if split is not None and split not in SPLITS:
             raise ZeroGraspError(f"unknown split {split!r}; available: {list(SPLITS)}")
-        return [e.object_id for e in self._entries if split is None or e.split == split]
+        return [e.object_id for e in self._entries
+                if (split is None or e.split == split) and self.graspability(e.object_id).status != "dropped"]
 
     def entry(self, object_id: str) -> LibraryEntry:
-        """The entry of ``object_id``.
+        """The entry of ``object_id``, with its graspability status and scale (dropped ids too).
 
         Raises:
             ZeroGraspError: The id is not in this library (the message names it).
         """
-        try:
-            return self._by_id[object_id]
-        except KeyError:
-            examples = [e.object_id for e in self._entries[:3]]
-            raise ZeroGraspError(
-                f"unknown object id {object_id!r}: this library has {len(self._entries)} objects "
-                f"'<family>_<index:04d>' with families {list(self.config.families)} "
-                f"(e.g. {examples})"
-            ) from None
+        verdict = self.graspability(object_id)
+        return dataclasses.replace(self._by_id[object_id], graspability=verdict.status, scale=verdict.scale)
+
+    def graspability(self, object_id: str) -> Graspability:
+        """The graspability verdict of ``object_id`` (:func:`graspability` of the generated,
+        unscaled shape under ``config.graspability``).
+
+        Raises:
+            ZeroGraspError: The id is not in this library.
+        """
+        if object_id not in self._graspability:
+            self.mesh(object_id)  # computes it
+        return self._graspability[object_id]
+
+    def graspability_summary(self) -> dict[str, dict[str, int]]:
+        """``{family: {"kept": n, "rescaled": n, "dropped": n}}`` over all objects, in family order."""
+        summary = {f: {"kept": 0, "rescaled": 0, "dropped": 0} for f in self.config.families}
+        for e in self._entries:
+            summary[e.family][self.graspability(e.object_id).status] += 1
+        return summary
 
     def mesh(self, object_id: str) -> tuple[trimesh.Trimesh, np.ndarray]:
         """Surface and colour of an object; the same id always gives the same mesh.
+
+        A rescaled object (:meth:`graspability`) is scaled uniformly about its base centre and
+        rounded to micrometres again; a dropped one is returned as generated.
 
         Returns:
             A fresh copy of the watertight surface in [m] (z-up, base at z = 0, centred in x/y)
             and its rgba of shape (4,) float64 in [0, 1].
         """
-        entry = self.entry(object_id)
         if object_id not in self._meshes:
+            entry = self._lookup(object_id)
             mesh = generate_shape(entry.family, self._rng(object_id, _STREAM_SHAPE))
+            verdict = self._graspability[object_id] = _cached_graspability(mesh, self.config.graspability)
+            if verdict.status == "rescaled":  # base centre at the origin: the base stays at z = 0
+                mesh.vertices = np.round(mesh.vertices * verdict.scale, 6) + 0.0
             self._meshes[object_id] = (mesh, shape_rgba(mesh))
         mesh, rgba = self._meshes[object_id]
         return mesh.copy(), rgba.copy()
 
     def density_kg_m3(self, object_id: str) -> float:
         """The object's uniform density in [kg/m^3], drawn from ``config.density_range_kg_m3``."""
-        self.entry(object_id)
+        self._lookup(object_id)
         return float(self._rng(object_id, _STREAM_DENSITY).uniform(*self.config.density_range_kg_m3))
 
     def asset(self, object_id: str, load_config: ObjectLoadConfig | None = None) -> ObjectAsset:
-        """The object ready for the scene (mass properties, CoACD hulls from the cache).
+        """The object ready for the scene (mass properties, CoACD hulls from the cache), rescaled
+        as :meth:`mesh`.
 
         Args:
             object_id: Library id; it becomes the asset's name.
@@ -199,31 +360,32 @@ class ObjectLibrary:
         return make_object_asset(mesh, name=object_id, source=f"library:{object_id}", config=config, rgba=rgba)
 
     def export(self, out_dir: str | Path, split: str | None = None) -> list[Path]:
-        """Write the objects of one split (or all) as metric OBJ + MTL files.
+        """Write the objects of one split (or all) as metric OBJ + MTL files; dropped objects are
+        skipped.
 
         Files go to ``<out_dir>/<split>/<object_id>.obj`` (and ``.mtl``, the colour as ``Kd``);
-        ``<out_dir>/library.json`` lists every object (id, family, index, split, density, rgba,
-        file) and the config. Vertices are written with 6 decimals, which is exact: shapes are
-        rounded to micrometres, so a file reads back into the same mesh (and CoACD cache entry).
+        ``<out_dir>/library.json`` lists every object (id, family, index, split, graspability,
+        scale, density, rgba, file; ``file`` is None for a dropped one) and the config. Vertices
+        are written with 6 decimals, which is exact: shapes are rounded to micrometres, so a file
+        reads back into the same mesh (and CoACD cache entry).
 
         Returns:
             The OBJ paths written, in id order.
         """
         out = Path(out_dir)
-        ids = self.ids(split)
         paths = []
-        for object_id in ids:
-            entry = self._by_id[object_id]
+        for object_id in self.ids(split):
             mesh, rgba = self.mesh(object_id)
-            paths.append(_write_obj(out / entry.split / f"{object_id}.obj", mesh, rgba, object_id))
+            paths.append(_write_obj(out / self._by_id[object_id].split / f"{object_id}.obj", mesh, rgba, object_id))
         objects = [
             {
                 **dataclasses.asdict(e),
-                "file": f"{e.split}/{e.object_id}.obj",  # written only if its split was exported
+                # written only if its split was exported
+                "file": None if e.graspability == "dropped" else f"{e.split}/{e.object_id}.obj",
                 "density_kg_m3": round(self.density_kg_m3(e.object_id), 3),
                 "rgba": [float(c) for c in self.mesh(e.object_id)[1]],
             }
-            for e in self._entries
+            for e in self.entries
         ]
         index = {
             "format": "zerograsp-object-library-v1",
@@ -234,6 +396,18 @@ class ObjectLibrary:
         }
         atomic_write_bytes(out / "library.json", json.dumps(index, indent=1).encode())
         return paths
+
+    def _lookup(self, object_id: str) -> LibraryEntry:
+        """The identity entry (no graspability evaluated); unknown ids raise ZeroGraspError."""
+        try:
+            return self._by_id[object_id]
+        except KeyError:
+            examples = [e.object_id for e in self._entries[:3]]
+            raise ZeroGraspError(
+                f"unknown object id {object_id!r}: this library has {len(self._entries)} objects "
+                f"'<family>_<index:04d>' with families {list(self.config.families)} "
+                f"(e.g. {examples})"
+            ) from None
 
     def _rng(self, object_id: str, stream: int) -> np.random.Generator:
         digest = int.from_bytes(hashlib.sha256(object_id.encode()).digest()[:16], "little")
@@ -319,7 +493,8 @@ def prepare_library(
     progress: bool = True,
     load_config: ObjectLoadConfig | None = None,
 ) -> dict:
-    """Export every object and compute every CoACD decomposition (warming the cache).
+    """Export every object that is not dropped and compute every CoACD decomposition (warming
+    the cache).
 
     Decompositions run in ``workers`` spawned processes (inline with ``workers <= 1``), on the
     exported files exactly as the env loads them, so its later loads are cache hits.
@@ -333,8 +508,9 @@ def prepare_library(
             (``scale="keep"``). Densities are the objects' own.
 
     Returns:
-        Stats (also written to ``<out_dir>/prepare_stats.json``): ``objects_per_family``,
-        ``objects_per_split``, ``hulls_per_object`` {id: n}, ``hulls_median``, ``hulls_max``,
+        Stats (also written to ``<out_dir>/prepare_stats.json``): ``objects_per_family`` and
+        ``objects_per_split`` (exported objects), ``graspability_per_family``
+        (:meth:`ObjectLibrary.graspability_summary`), ``hulls_per_object`` {id: n}, ``hulls_median``, ``hulls_max``,
         ``seconds_per_object`` {id: s}, ``decompose_seconds_per_family`` (summed worker time),
         ``decompose_seconds_total``, ``export_seconds``, ``wall_seconds`` and ``failures``
         {id: message}.
@@ -345,12 +521,12 @@ def prepare_library(
     t_export = time.perf_counter() - t_start
     base = load_config or ObjectLoadConfig()
     jobs = [
-        (str(p), e.object_id, dataclasses.replace(base, scale="keep", density_kg_m3=library.density_kg_m3(e.object_id)))
-        for p, e in zip(paths, library.entries)
+        (str(p), p.stem, dataclasses.replace(base, scale="keep", density_kg_m3=library.density_kg_m3(p.stem)))
+        for p in paths
     ]
     results = decompose_files(jobs, workers, progress)
     results.sort()
-    family_of = {e.object_id: e.family for e in library.entries}
+    family_of = {oid: library.entry(oid).family for oid in library.ids()}
     hulls = {oid: n for oid, n, _, err in results if err is None}
     seconds = {oid: round(s, 3) for oid, _, s, _ in results}
     per_family_s: dict[str, float] = {f: 0.0 for f in config.families}
@@ -358,7 +534,8 @@ def prepare_library(
         per_family_s[family_of[oid]] += s
     stats = {
         "num_objects": config.num_objects,
-        "objects_per_family": {f: sum(1 for e in library.entries if e.family == f) for f in config.families},
+        "objects_per_family": {f: sum(1 for fam in family_of.values() if fam == f) for f in config.families},
+        "graspability_per_family": library.graspability_summary(),
         "objects_per_split": {s: len(library.ids(s)) for s in SPLITS},
         "hulls_per_object": hulls,
         "hulls_median": float(statistics.median(hulls.values())) if hulls else 0.0,
@@ -418,20 +595,25 @@ class LibraryCommand:
     """What ``zerograsp-library`` does with the library of :class:`LibraryConfig`.
 
     Attributes:
-        out: Output folder (required): <out>/<split>/<id>.obj, library.json, prepare_stats.json.
+        out: Output folder (required unless --summary): <out>/<split>/<id>.obj, library.json,
+            prepare_stats.json.
         workers: CoACD worker processes.
         decompose: Compute every CoACD decomposition (fills the cache the env reads); with
             --no-decompose only the files are exported.
-        preview: Also render the first 24 objects (2 or 3 per family) to this PNG.
+        preview: Also render the first 24 objects (2 or 3 per family, dropped ones left out)
+            to this PNG.
+        summary: Only print the graspability table (kept / rescaled / dropped per family);
+            needs no --out.
     """
 
     out: str | None = None
     workers: int = 2
     decompose: bool = True
     preview: str | None = None
+    summary: bool = False
 
     def __post_init__(self) -> None:
-        if not self.out:
+        if not self.out and not self.summary:
             raise ZeroGraspError("--out DIR is required (the output folder)")
         if self.workers < 1:
             raise ZeroGraspError(f"--workers must be >= 1, got {self.workers}")
@@ -446,19 +628,25 @@ def build_parser():
 
 @command
 def main(argv: list[str] | None = None) -> int:
-    """``zerograsp-library --out DIR [--num-objects 330] [--seed 0] [--workers 2]``."""
+    """``zerograsp-library --out DIR [--num-objects 330] [--seed 0] [--workers 2]`` or
+    ``zerograsp-library --summary``."""
     args = build_parser().parse_args(argv)
     config = config_from_args(LibraryConfig, args)
     run = config_from_args(LibraryCommand, args)
+    library = ObjectLibrary(config)
+    if run.summary:
+        _print_graspability(library)
+        return 0
     if run.preview:
         os.environ.setdefault("MUJOCO_GL", "egl")
-        library = ObjectLibrary(config)
-        ids = [e.object_id for e in library.entries[:24]]
+        first = [e.object_id for e in library._entries[:24]]  # only these are evaluated
+        ids = [oid for oid in first if library.graspability(oid).status != "dropped"]
         ids = sorted(ids, key=lambda oid: config.families.index(library.entry(oid).family))
         print(f"preview: {render_preview(library, ids, run.preview)}")
     if not run.decompose:
-        paths = ObjectLibrary(config).export(run.out)
+        paths = library.export(run.out)
         print(f"exported {len(paths)} objects to {run.out}")
+        _print_graspability(library)
         return 0
     stats = prepare_library(run.out, config, workers=run.workers)
     hulls = list(stats["hulls_per_object"].values())
@@ -471,9 +659,20 @@ def main(argv: list[str] | None = None) -> int:
         n = stats["objects_per_family"][family]
         print(f"  {family:13s} {s:8.1f} s  ({s / max(n, 1):.1f} s/object)")
     print(f"total {stats['decompose_seconds_total']:.1f} s of worker time, wall {stats['wall_seconds']:.1f} s")
+    _print_graspability(library)
     if stats["failures"]:
         print(f"FAILED ({len(stats['failures'])}): {stats['failures']}")
     return 0
+
+
+def _print_graspability(library: ObjectLibrary) -> None:
+    """Print :meth:`ObjectLibrary.graspability_summary` as a table with a total row."""
+    summary = library.graspability_summary()
+    print(f"graspability ({library.config.num_objects} objects):")
+    print(f"  {'family':13s} {'kept':>5s} {'rescaled':>9s} {'dropped':>8s}")
+    for family, counts in [*summary.items(), ("total", {k: sum(c[k] for c in summary.values())
+                                                         for k in ("kept", "rescaled", "dropped")})]:
+        print(f"  {family:13s} {counts['kept']:5d} {counts['rescaled']:9d} {counts['dropped']:8d}")
 
 
 if __name__ == "__main__":

@@ -1,15 +1,16 @@
 """Per-object ground truth, computed once per object and stored as ``objects/<id>.npz``.
 
 Contents (object frame, origin at the centre of mass): dense surface points and normals, SDF
-samples, and the grasp candidates of :func:`policy.data.object_labels.object_ground_truth`
-with the outcome of the physics test (:class:`policy.data.hand_validation.HandValidator`).
-Only up to ``max_validated`` candidates per object go through the physics test (spread over
-the surface points, best quality first); the others keep ``physics_ok = -1`` and never count
-as valid.
+samples, and the executed grasp tries of :func:`policy.data.executed_labels.execute_object_trials`
+(positives AND negatives, each with its outcome, the rest pose it was tried in and its analytic
+features). Scenes reuse these tries: :func:`policy.data.scenes.scene_grasp_labels` moves them
+with the object's pose and re-tests them against the table and the other objects.
 """
 
 from __future__ import annotations
 
+import time
+from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -17,8 +18,8 @@ import numpy as np
 
 from zerograsp_env.objects import ObjectAsset
 
-from .hand_validation import HandValidationConfig, HandValidator
-from .object_labels import ObjectLabelConfig, object_ground_truth
+from .executed_labels import OUTCOMES, ExecutedLabelConfig, execute_object_trials
+from .object_labels import ObjectLabelConfig, surface_ground_truth
 from .shards import is_complete_npz, read_npz, write_npz_atomic
 
 __all__ = ["ObjectStoreConfig", "compute_object_record", "object_record_path", "load_object_record", "ensure_object_record"]
@@ -29,46 +30,28 @@ class ObjectStoreConfig:
     """Per-object label settings.
 
     Attributes:
-        labels: Surface / SDF / candidate sampling.
-        validation: The physics test.
-        max_validated: Candidates per object sent to the physics test.
+        labels: Surface and SDF sampling (its grasp settings are unused).
+        trials: Candidate sampling and execution with the floating hand.
     """
 
     labels: ObjectLabelConfig = field(default_factory=ObjectLabelConfig)
-    validation: HandValidationConfig = field(default_factory=HandValidationConfig)
-    max_validated: int = 384
+    trials: ExecutedLabelConfig = field(default_factory=ExecutedLabelConfig)
 
     def as_dict(self) -> dict:
         return asdict(self)
 
 
-def _select_for_validation(point_index: np.ndarray, quality: np.ndarray, k: int) -> np.ndarray:
-    """Up to ``k`` candidate indices, round-robin over surface points, best quality first."""
-    order = np.lexsort((-quality, point_index))  # by point, then quality descending
-    rank = np.zeros(len(order), dtype=np.int64)
-    pi = point_index[order]
-    start = np.r_[0, np.nonzero(np.diff(pi))[0] + 1]
-    for a, b in zip(start, np.r_[start[1:], len(pi)]):
-        rank[a:b] = np.arange(b - a)
-    pick = order[np.lexsort((-quality[order], rank))][:k]
-    return np.sort(pick)
-
-
 def compute_object_record(asset: ObjectAsset, config: ObjectStoreConfig, seed: int) -> dict[str, np.ndarray]:
     """Compute the stored arrays of one object (deterministic given ``seed``)."""
     rng = np.random.default_rng(seed)
-    gt = object_ground_truth(asset, config.labels, rng)
-    gs = gt.grasps
-    physics = np.full(len(gs), -1, dtype=np.int8)
-    if len(gs):
-        chosen = _select_for_validation(gs.point_index, gs.quality, config.max_validated)
-        held = HandValidator(asset, config.validation).validate(gs.subset(chosen))
-        physics[chosen] = held.astype(np.int8)
+    points, normals, sdf_points, sdf = surface_ground_truth(asset, config.labels, rng)
+    trials = execute_object_trials(asset, points, normals, rng, config.trials)
+    gs = trials.grasps
     return {
-        "points_m": gt.points_m.astype(np.float32),
-        "normals": gt.normals.astype(np.float32),
-        "sdf_points_m": gt.sdf_points_m.astype(np.float32),
-        "sdf_m": gt.sdf_m.astype(np.float32),
+        "points_m": points.astype(np.float32),
+        "normals": normals.astype(np.float32),
+        "sdf_points_m": sdf_points.astype(np.float32),
+        "sdf_m": sdf.astype(np.float32),
         "grasp_centers_m": gs.centers_m.astype(np.float32),
         "grasp_rotations": gs.rotations.astype(np.float32),
         "grasp_widths_m": gs.widths_m.astype(np.float32),
@@ -76,7 +59,12 @@ def compute_object_record(asset: ObjectAsset, config: ObjectStoreConfig, seed: i
         "grasp_quality": gs.quality.astype(np.float32),
         "grasp_min_friction": gs.min_friction.astype(np.float32),
         "grasp_point_index": gs.point_index.astype(np.int32),
-        "grasp_physics_ok": physics,
+        "grasp_physics_ok": gs.physics_ok.astype(np.int8),
+        "grasp_outcome": trials.outcome.astype(np.int8),
+        "grasp_kind": trials.kind.astype(np.int8),
+        "grasp_pose_index": trials.pose_index.astype(np.int16),
+        "grasp_closed_width_m": trials.closed_width_m.astype(np.float32),
+        "rest_poses_world": trials.rest_poses.astype(np.float64),
         "mass_kg": np.float32(asset.mass_kg),
     }
 
@@ -95,19 +83,23 @@ def ensure_object_record(root: str | Path, object_id: str, asset_fn, config: Obj
     """Compute and store the record of ``object_id`` unless a complete one exists.
 
     Returns:
-        Summary stats: candidates, validated, held, whether it was computed now.
+        Summary stats: tries, successes, tries per outcome, whether it was computed now and the
+        seconds that took (0 if it was not; timings stay out of the record, which is
+        deterministic).
     """
     path = object_record_path(root, object_id)
-    computed = False
+    computed, seconds = False, 0.0
     if not (path.is_file() and is_complete_npz(path)):
+        t0 = time.perf_counter()
         write_npz_atomic(path, compute_object_record(asset_fn(), config, seed))
-        computed = True
+        computed, seconds = True, time.perf_counter() - t0
     rec = read_npz(path)
-    ok = rec["grasp_physics_ok"]
+    outcome = Counter(OUTCOMES[int(o)] for o in rec["grasp_outcome"])
     return {
         "object_id": object_id,
-        "candidates": int(len(ok)),
-        "validated": int((ok >= 0).sum()),
-        "held": int((ok == 1).sum()),
+        "tries": int(len(rec["grasp_outcome"])),
+        "successes": int(outcome["success"]),
+        "outcomes": {k: int(outcome[k]) for k in OUTCOMES},
+        "label_seconds": seconds,
         "computed": computed,
     }

@@ -1,4 +1,6 @@
-"""Picture of generated scenes with their valid grasps drawn as gripper glyphs.
+"""Picture of generated scenes, every camera's view, with labelled grasps drawn as gripper glyphs:
+the scene's positives (executed successes clear of the table and the other objects) in green,
+its negatives (executed failures, clear) in red.
 
 Example (``zerograsp-preview``, or ``python -m policy.data.preview``)::
 
@@ -27,8 +29,8 @@ class PreviewConfig:
     Attributes:
         data: Dataset directory (required; zerograsp-generate --out).
         split: Dataset split (train, val, test).
-        scenes: Scenes drawn (first view each), picked at random.
-        grasps_per_scene: Valid grasps drawn per scene, picked at random.
+        scenes: Scenes drawn (one row each, one column per camera), picked at random.
+        grasps_per_scene: Positives, and as many negatives, drawn per scene, picked at random.
         seed: Seed of the picks.
         out: Output image (PNG, or any format matplotlib writes).
     """
@@ -49,53 +51,59 @@ class PreviewConfig:
 
 
 def plot_scenes(data: str | Path, split: str, scenes: int, out: str | Path, grasps_per_scene: int = 40, seed: int = 0) -> Path:
-    """Draw ``scenes`` scenes (first view) with up to ``grasps_per_scene`` valid grasps each."""
+    """Draw ``scenes`` scenes (every view) with up to ``grasps_per_scene`` positives and negatives each."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from zerograsp_env.camera import project_points
-    from zerograsp_env.grasp import Grasp, actions_from_graspnet_array
     from zerograsp_env.drawing import gripper_line_strips
+    from zerograsp_env.grasp import Grasp, actions_from_graspnet_array
 
     from .dataset import SceneIndex
+    from .scenes import grasp_set_from_record
 
     index = SceneIndex(data, split)
     rng = np.random.default_rng(seed)
     picks = rng.choice(len(index), size=min(scenes, len(index)), replace=False)
-    cols = min(2, len(picks))
-    rows = int(np.ceil(len(picks) / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(6.4 * cols, 4.8 * rows), squeeze=False)
-    cmap = plt.get_cmap("coolwarm")
-    for ax, i in zip(axes.reshape(-1), picks):
+    cols = index.views
+    fig, axes = plt.subplots(len(picks), cols, figsize=(6.4 * cols, 4.8 * len(picks)), squeeze=False)
+    for row_axes, i in zip(axes, picks):
         scene = index.load_scene(int(i))
-        view = scene["views"][0]
-        ax.imshow(view["rgb"])
-        rows_g = scene["grasp_rows"]
-        if len(rows_g):
-            sel = rng.choice(len(rows_g), size=min(grasps_per_scene, len(rows_g)), replace=False)
-            for row in rows_g[sel]:
-                g = Grasp.from_action(actions_from_graspnet_array(row[None])[0])
-                color = cmap(float(np.clip(row[0], 0, 1)))
-                for strip in gripper_line_strips(g):
-                    uv, z = project_points(strip, view["intrinsics"], view["cam_to_world"])
-                    if np.all(z > 0):
-                        ax.plot(uv[:, 0], uv[:, 1], color=color, linewidth=1.2)
-        ax.set_title(
-            f"scene {scene['scene_index']}: {len(scene['object_ids'])} objects, {len(rows_g)} valid grasps",
-            fontsize=9,
-        )
-        ax.set_xlim(0, view["rgb"].shape[1])
-        ax.set_ylim(view["rgb"].shape[0], 0)
-        ax.axis("off")
-    for ax in axes.reshape(-1)[len(picks):]:
-        ax.axis("off")
-    fig.suptitle("Generated scenes; grasps coloured by force-closure quality (blue low, red high)", fontsize=10)
+        grasps = {True: [], False: []}
+        for k, oid in enumerate(scene["object_ids"]):
+            rec = index.object_record(oid)
+            tries = grasp_set_from_record(rec)
+            clear, ok = scene["objects"][k]["clear"], rec["grasp_physics_ok"] == 1
+            for positive in (True, False):
+                idx = np.nonzero(clear & (ok if positive else ~ok))[0]
+                if len(idx):
+                    grasps[positive].append(tries.subset(idx).transformed(scene["poses"][k]).to_graspnet_rows(k))
+        drawn = {}
+        for positive, rows in grasps.items():
+            rows = np.concatenate(rows) if rows else np.zeros((0, 17))
+            drawn[positive] = rows[rng.choice(len(rows), size=min(grasps_per_scene, len(rows)), replace=False)]
+        for ax, view in zip(row_axes, scene["views"]):
+            ax.imshow(view["rgb"])
+            for positive, rows in drawn.items():
+                for row in rows:
+                    g = Grasp.from_action(actions_from_graspnet_array(row[None])[0])
+                    for strip in gripper_line_strips(g):
+                        uv, z = project_points(strip, view["intrinsics"], view["cam_to_world"])
+                        if np.all(z > 0):
+                            ax.plot(uv[:, 0], uv[:, 1], color="limegreen" if positive else "red", linewidth=1.0)
+            n_pos, n_neg = (sum(len(r) for r in grasps[c]) for c in (True, False))
+            ax.set_title(f"scene {scene['scene_index']} ({scene['kind']}, {str(view['camera'])} camera): "
+                         f"{len(scene['object_ids'])} objects, {n_pos} positives, {n_neg} negatives", fontsize=9)
+            ax.set_xlim(0, view["rgb"].shape[1])
+            ax.set_ylim(view["rgb"].shape[0], 0)
+            ax.axis("off")
+    fig.suptitle("Generated scenes with executed grasp labels: positives green, negatives red", fontsize=10)
     fig.tight_layout()
     out = Path(out)
     buf = io.BytesIO()
-    fig.savefig(buf, format=out.suffix.lstrip(".") or "png", dpi=110)
+    fig.savefig(buf, format=out.suffix.lstrip(".") or "png", dpi=90)
     plt.close(fig)
     atomic_write_bytes(out, buf.getvalue())
     return out

@@ -4,7 +4,7 @@
       + w_nrm * L1(normal) + w_sdf * L1(sdf)                             (target surface voxels)
       + w_s * L1(graspness)                                              (target surface voxels)
       + w_q * L1(quality) + w_a * [(1 - cos approach) + (1 - |cos closing|)]
-      + w_w * L1(width / 0.10 m) + w_d * L1(depth / 0.04 m)              (voxels with graspness > 0)
+      + w_w * L1(width / 0.10 m) + w_d * L1(depth / 0.04 m)              (voxels with a successful try's grasp)
       + w_kl(step) * KL(E || P)                                          (mean over objects)
 
 The closing direction is compared up to its sign (a parallel gripper turned by 180 deg about the
@@ -69,7 +69,7 @@ def zerograsp_loss(pred: dict, batch, config: ModelConfig, step: int | None = No
     terms["normal"] = (p["normal"] - tg["normal"]).abs().sum(1).mean()
     terms["sdf"] = (p["sdf"] - tg["sdf"]).abs().mean()
     terms["graspness"] = (p["graspness"] - tg["graspness"]).abs().mean()
-    g = tg["graspness"] > 0
+    g = tg["grasp_mask"]
     terms["quality"] = _masked_mean((p["quality"] - tg["quality"]).abs(), g)
     cos_a = (p["approach"] * tg["approach"]).sum(1)
     cos_c = (p["closing"] * tg["closing"]).sum(1).abs()

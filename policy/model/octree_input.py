@@ -15,8 +15,9 @@ and an ocnn node key ``(x, y, z)`` at level ``d`` has the camera-frame centre
   [-0.5, 0.5] (3), rgb in [0, 1] (3)] -> 9 channels.
 * Target octree (from the complete surface ``surface_points`` / ``surface_normals``): occupancy
   of every node at every level from ``latent_depth`` to ``depth``, and per non-empty finest voxel
-  the SDF (voxel units), the normal and the grasp attributes (mean of the ``point_labels`` of the
-  surface points in the voxel; graspness = fraction of valid points).
+  the SDF (voxel units), the normal, the graspness (evidence-weighted mean of the surface points'
+  executed graspness) and the grasp attributes of the voxel's best point (highest executed
+  ``best_score``, :data:`policy.data.scenes.POINT_LABEL_FIELDS`).
 
 Objects of several scenes are merged into one ocnn batch (``ocnn.octree.merge_octrees``), in scene
 order; :class:`OctreeBatch` keeps the per-object normalisation to map predictions back.
@@ -37,6 +38,11 @@ from scipy.spatial import cKDTree
 from zerograsp_env.errors import ZeroGraspError
 
 from .config import ModelConfig
+
+#: Columns of a per-point grasp label: ``len(policy.data.scenes.POINT_LABEL_FIELDS)`` (graspness,
+#: evidence, best_score, quality, approach (3), closing (3), depth, width, min_friction; the
+#: data layer sits above the model, so the count is repeated here and tested to match).
+POINT_LABEL_COLUMNS = 13
 
 __all__ = [
     "INPUT_CHANNELS",
@@ -87,8 +93,11 @@ class OctreeBatch:
         octree_gt: Target octree, or None (inference).
         targets: None, or ``occupancy`` {level: (nnum_gt[level],) float32 in {0, 1}} and, per
             non-empty finest node of ``octree_gt`` (M nodes, in node order): ``sdf`` (M,) voxel
-            units, ``normal`` (M, 3), ``graspness`` (M,) in [0, 1], ``quality`` (M,),
-            ``approach`` (M, 3), ``closing`` (M, 3) unit vectors (zero where graspness = 0),
+            units, ``normal`` (M, 3), ``graspness`` (M,) in [0, 1], ``grasp_evidence`` (M,)
+            mean kernel weight of the tries near the voxel's points (0 = unknown),
+            ``grasp_mask`` (M,) bool a successful try's grasp is the voxel's target,
+            ``quality`` (M,) its neighbourhood success rate, ``approach`` (M, 3), ``closing``
+            (M, 3) unit vectors (zero outside ``grasp_mask``),
             ``depth`` (M,) = depth_m / depth_scale_m, ``width`` (M,) = width_m / width_scale_m.
         centers_m: (O, 3) float32 cube centres in the camera frame [m].
         labels: (O,) int64 segmentation label of each object.
@@ -208,7 +217,7 @@ def build_target_octree(surface_points_m: np.ndarray, surface_normals: np.ndarra
     Args:
         surface_points_m: (N, 3) complete surface points in the camera frame [m].
         surface_normals: (N, 3) outward unit normals (camera frame).
-        point_labels: (N, 11) per point grasp labels (``policy.data.scenes.POINT_LABEL_FIELDS``),
+        point_labels: (N, 13) per point grasp labels (``policy.data.scenes.POINT_LABEL_FIELDS``),
             or None (no grasp targets: graspness 0).
         center_m: (3,) cube centre [m].
         config: Model configuration.
@@ -220,9 +229,10 @@ def build_target_octree(surface_points_m: np.ndarray, surface_normals: np.ndarra
     sn = np.asarray(surface_normals, dtype=np.float32)
     if sp.ndim != 2 or sp.shape[1] != 3 or sn.shape != sp.shape:
         raise ValueError(f"surface_points / surface_normals: expected shape (N, 3) twice, found {sp.shape} and {sn.shape}")
-    labels = np.zeros((len(sp), 11), np.float32) if point_labels is None else np.asarray(point_labels, dtype=np.float32)
-    if labels.shape != (len(sp), 11):
-        raise ValueError(f"point_labels: expected shape ({len(sp)}, 11), found {labels.shape}")
+    width = POINT_LABEL_COLUMNS
+    labels = np.zeros((len(sp), width), np.float32) if point_labels is None else np.asarray(point_labels, dtype=np.float32)
+    if labels.shape != (len(sp), width):
+        raise ValueError(f"point_labels: expected shape ({len(sp)}, {width}), found {labels.shape}")
     p_norm, keep = _normalise(sp, center_m, config.half_size_m)
     if len(p_norm) == 0:
         raise ZeroGraspError(f"no surface point lies inside the {config.cube_size_m} m cube around the observed points")
@@ -243,28 +253,31 @@ def _finest_targets(octree: Octree, idx: torch.Tensor, labels: torch.Tensor, con
     def vsum(v):  # (K, C) -> (M, C) sum per voxel
         return torch.zeros(m, v.shape[1]).index_add_(0, idx, v)
 
-    ones = torch.ones(len(idx), 1)
-    valid = (labels[:, :1] > 0.5).float()  # (K, 1)
-    count, n_valid = vsum(ones)[:, 0], vsum(valid)[:, 0]
-    denom = n_valid.clamp(min=1.0)
-    approach = F.normalize(vsum(labels[:, 2:5] * valid), dim=1)
-    # the closing direction is sign-ambiguous (a 180 deg turn about the approach is the same
-    # grasp): align every valid point's closing with one reference point of its voxel first
-    ref = torch.full((m,), -1, dtype=torch.long).scatter_reduce(
-        0, idx, torch.where(valid[:, 0] > 0, torch.arange(len(idx)), -1), "amax")
-    closing_pts = labels[:, 5:8]
-    sign = torch.sign((closing_pts * closing_pts[ref.clamp(min=0)[idx]]).sum(1, keepdim=True))
-    closing = vsum(closing_pts * torch.where(sign == 0, 1.0, sign) * valid)
-    closing = F.normalize(closing - (closing * approach).sum(1, keepdim=True) * approach, dim=1)
+    # per voxel: graspness = evidence-weighted mean of the points' graspness; the grasp
+    # attributes are those of the point whose best grasp scored highest (executed outcome),
+    # never an average of different grasps
+    evidence = labels[:, 1]
+    e_sum = vsum(evidence[:, None])[:, 0]
+    graspness = vsum((labels[:, 0] * evidence)[:, None])[:, 0] / e_sum.clamp(min=1e-12)
+    score = labels[:, 2]
+    best = torch.full((m,), -1.0).scatter_reduce(0, idx, score, "amax")
+    order = torch.arange(len(idx))
+    is_best = (score == best[idx]) & (score > 0)
+    pick = torch.full((m,), -1, dtype=torch.long).scatter_reduce(0, idx, torch.where(is_best, order, -1), "amax")
+    has = pick >= 0
+    src = labels[pick.clamp(min=0)]
+    mask = has.float()
     return {
         "sdf": sdf.float(),
         "normal": normal.float(),
-        "graspness": n_valid / count,
-        "quality": vsum(labels[:, 1:2] * valid)[:, 0] / denom,
-        "approach": approach,
-        "closing": closing,
-        "depth": (vsum(labels[:, 8:9] * valid)[:, 0] / denom / config.depth_scale_m).clamp(0, 1),
-        "width": (vsum(labels[:, 9:10] * valid)[:, 0] / denom / config.width_scale_m).clamp(0, 1),
+        "graspness": torch.where(e_sum > 0, graspness, torch.zeros_like(graspness)),
+        "grasp_evidence": e_sum / vsum(torch.ones(len(idx), 1))[:, 0],
+        "grasp_mask": has,
+        "quality": src[:, 2] * mask,
+        "approach": F.normalize(src[:, 4:7], dim=1) * mask[:, None],
+        "closing": F.normalize(src[:, 7:10], dim=1) * mask[:, None],
+        "depth": (src[:, 10] * mask / config.depth_scale_m).clamp(0, 1),
+        "width": (src[:, 11] * mask / config.width_scale_m).clamp(0, 1),
     }
 
 

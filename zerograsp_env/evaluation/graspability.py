@@ -8,10 +8,10 @@ objects mixes such objects with the policy's errors. This module marks, before a
 which objects have at least one grasp that is known to work, so a report can also give the
 rate over the objects a perfect policy could clear.
 
-An object is *graspable* at the start of its scene when one of its physics-verified label
-grasps (``grasp_physics_ok == 1`` in the dataset's object record, see
-:mod:`policy.data.object_store`: held by a free Panda hand under gravity and four swings),
-moved to the object's true pose,
+An object is *graspable* at the start of its scene when one of its successful executed tries
+(``grasp_physics_ok == 1`` in the dataset's object record, see
+:mod:`policy.data.object_store`: picked, lifted and shaken by the free-floating Panda hand with
+the object resting on the table), moved to the object's true pose,
 
 1. keeps the hand (opened by 1 cm) clear of the table and of the true surfaces of all objects
    while at least 10 of the object's own surface points stay between the pads, possibly after
