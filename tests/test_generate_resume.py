@@ -49,3 +49,19 @@ def test_a_killed_generation_resumes_to_identical_shards(tiny_dataset, tiny_data
         assert a.keys() == b.keys()
         for k in a:
             np.testing.assert_array_equal(a[k], b[k])
+
+
+def test_generations_of_two_splits_into_one_folder_keep_each_others_shards(tmp_path):
+    """Two runs (processes) hold their own manifest in memory; recording a shard merges what the
+    other wrote meanwhile instead of overwriting it."""
+    from policy.data.shards import Manifest
+
+    a, b = Manifest(tmp_path), Manifest(tmp_path)
+    a.check_config({"seed": 0})
+    b = Manifest(tmp_path)
+    a.add_shard("train", "shard_00000.npz", {"scenes": [0]})
+    b.add_shard("val", "shard_00000.npz", {"scenes": [0]})
+    a.add_shard("train", "shard_00001.npz", {"scenes": [1]})
+    disk = Manifest(tmp_path)
+    assert sorted(disk.shards("train")) == ["shard_00000.npz", "shard_00001.npz"]
+    assert list(disk.shards("val")) == ["shard_00000.npz"] and disk.data["config"] == {"seed": 0}

@@ -13,6 +13,7 @@ skips the shards that exist and writes the missing ones.
 
 from __future__ import annotations
 
+import fcntl
 import io
 import json
 import zipfile
@@ -80,9 +81,20 @@ class Manifest:
             )
 
     def add_shard(self, split: str, name: str, info: dict) -> None:
-        """Record a finished shard (idempotent)."""
-        self.data.setdefault("shards", {}).setdefault(split, {})[name] = info
-        self.save()
+        """Record a finished shard (idempotent).
+
+        Re-reads ``manifest.json`` under an exclusive lock first, so that generations of
+        different splits running at the same time into one folder keep each other's shards.
+        """
+        with open(self.root / ".manifest.lock", "a") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            if self.path.is_file():
+                on_disk = json.loads(self.path.read_text())
+                for other, shards in on_disk.get("shards", {}).items():
+                    mine = self.data.setdefault("shards", {}).setdefault(other, {})
+                    mine.update({k: v for k, v in shards.items() if k not in mine})
+            self.data.setdefault("shards", {}).setdefault(split, {})[name] = info
+            self.save()
 
     def shards(self, split: str) -> dict[str, dict]:
         return dict(self.data.get("shards", {}).get(split, {}))

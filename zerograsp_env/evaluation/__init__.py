@@ -24,5 +24,7 @@ One module per stage (each command builds its options from its config dataclass 
 * :mod:`.benchmark`: speed figures of the cell and the policies (``zerograsp-benchmark``);
 * :mod:`.hold_test`: does a grasped object stay in the simulated hand (lift, carry, shake;
   physics variants; ``zerograsp-hold-test``);
+* :mod:`.label_quality`: executes labelled positives and negatives of held-out dataset scenes
+  with the hand and the arm (``zerograsp-label-quality``);
 * :mod:`.output`: the atomic JSON / text writes of the result files.
 """
