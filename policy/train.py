@@ -134,7 +134,7 @@ def plot_curves(log_path: Path, out_png: Path) -> None:
     val_rows = [r for r in rows if r.get("kind") == "val"]
     if not train_rows:
         return
-    terms = [k for k in train_rows[-1] if k not in ("kind", "step", "lr", "elapsed_s", "samples")]
+    terms = [k for k in train_rows[-1] if k not in ("kind", "step", "lr", "elapsed_s", "samples", "kl_active_dims")]
     fig, axes = plt.subplots(1, 3, figsize=(16, 4.5))
     steps = [r["step"] for r in train_rows]
     for k in terms:

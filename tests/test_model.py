@@ -18,6 +18,7 @@ from policy.model import (
     build_batch,
     get_config,
     kl_divergence,
+    kl_weight_at,
     node_centers_m,
     zerograsp_loss,
 )
@@ -153,6 +154,18 @@ def test_each_loss_weight_scales_only_its_term(batch, cfg):
     if "kl" in terms:  # the KL weight is annealed from 0 at step 0 to kl_weight
         assert float(total - zerograsp_loss(pred, batch, cfg, step=0)[0]) == pytest.approx(
             cfg.kl_weight * float(terms["kl"]), rel=1e-4)
+        assert 0 <= float(terms["kl_active_dims"]) <= cfg.z_dim
+
+
+def test_kl_annealing_is_cyclical():
+    """A ramp over kl_anneal_steps, the full weight to the end of the cycle, then again from 0."""
+    cfg = get_config("tiny")  # ramp 10 steps, cycle 20
+    w = [kl_weight_at(cfg, s) / cfg.kl_weight for s in (0, 5, 10, 19, 20, 25, 30)]
+    assert w == pytest.approx([0.0, 0.5, 1.0, 1.0, 0.0, 0.5, 1.0])
+    assert kl_weight_at(dataclasses.replace(cfg, kl_cycle_steps=0), 25) == cfg.kl_weight  # one ramp
+    assert kl_weight_at(cfg, None) == cfg.kl_weight
+    with pytest.raises(ZeroGraspError, match="kl_cycle_steps"):
+        dataclasses.replace(cfg, kl_cycle_steps=5)
 
 
 def test_batch_targets(batch, cfg, scenes):
@@ -303,15 +316,19 @@ def test_cvae_samples_differ_and_prior_mean_is_deterministic(trained, scenes):
 
 
 def test_kl_divergence():
+    def kl(*args):  # summed over the z dimensions
+        return kl_divergence(*args).sum(1)
+
     mu, lv = torch.randn(3, 4), torch.randn(3, 4)
-    assert torch.allclose(kl_divergence(mu, lv, mu, lv), torch.zeros(3), atol=1e-6)
+    assert kl_divergence(mu, lv, mu, lv).shape == (3, 4)  # per dimension
+    assert torch.allclose(kl(mu, lv, mu, lv), torch.zeros(3), atol=1e-6)
     # Closed forms: a unit shift of the mean costs 0.5 per dimension; a variance s^2 against 1
     # costs 0.5 (s^2 - 1 - ln s^2); KL is not symmetric.
     zeros = torch.zeros(3, 4)
-    assert torch.allclose(kl_divergence(zeros + 1.0, zeros, zeros, zeros), torch.full((3,), 2.0), atol=1e-6)
+    assert torch.allclose(kl(zeros + 1.0, zeros, zeros, zeros), torch.full((3,), 2.0), atol=1e-6)
     lv2 = torch.full((3, 4), float(np.log(4.0)))
-    assert torch.allclose(kl_divergence(zeros, lv2, zeros, zeros), torch.full((3,), 4 * 0.5 * (4.0 - 1.0 - np.log(4.0))), atol=1e-5)
-    assert not torch.allclose(kl_divergence(zeros, lv2, zeros, zeros), kl_divergence(zeros, zeros, zeros, lv2))
+    assert torch.allclose(kl(zeros, lv2, zeros, zeros), torch.full((3,), 4 * 0.5 * (4.0 - 1.0 - np.log(4.0))), atol=1e-5)
+    assert not torch.allclose(kl(zeros, lv2, zeros, zeros), kl(zeros, zeros, zeros, lv2))
 
 
 def test_multi_object_attention_stays_within_a_scene_and_is_translation_invariant():

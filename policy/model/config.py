@@ -55,6 +55,9 @@ class ModelConfig:
             ``latent_depth`` to ``depth``.
         kl_weight: Weight of the KL term (0.5, paper), annealed linearly from 0 over
             ``kl_anneal_steps`` optimisation steps.
+        kl_cycle_steps: Cyclical annealing (as the authors' release): the ramp restarts from 0
+            every ``kl_cycle_steps`` steps (ramp, then the full weight for the rest of the
+            cycle), which keeps the posterior from collapsing onto the prior; 0 = one ramp.
         occ_weight ... depth_weight: Loss weights (paper appendix).
         width_scale_m, depth_scale_m: The network regresses width / 0.10 m and depth / 0.04 m,
             both in [0, 1] (sigmoid), so predictions are clipped to [0, 0.10] and [0, 0.04] m.
@@ -87,6 +90,7 @@ class ModelConfig:
     # loss
     kl_weight: float = 0.5
     kl_anneal_steps: int = 500
+    kl_cycle_steps: int = 1000
     occ_weight: float = 1.0
     normal_weight: float = 1.0
     sdf_weight: float = 1.0
@@ -111,6 +115,8 @@ class ModelConfig:
             raise ZeroGraspError(f"target_channels: expected {levels} values, found {self.target_channels}")
         if len(self.occlusion_channels) != 2:
             raise ZeroGraspError(f"occlusion_channels: expected 2 values, found {self.occlusion_channels}")
+        if self.kl_cycle_steps and self.kl_cycle_steps < self.kl_anneal_steps:
+            raise ZeroGraspError(f"kl_cycle_steps ({self.kl_cycle_steps}) must be 0 or >= kl_anneal_steps ({self.kl_anneal_steps})")
         if self.channels[0] % self.heads:
             raise ZeroGraspError(f"channels[0]={self.channels[0]} is not divisible by heads={self.heads}")
 
@@ -141,7 +147,7 @@ CONFIGS: dict[str, ModelConfig] = {
         depth=5, latent_depth=2, channels=(32, 16, 8, 8), head_hidden=16, normal_knn=8,
         z_dim=4, target_channels=(8, 8, 4, 4), num_transformer_blocks=1, heads=2,
         rope_min_wavelength_m=0.08, occlusion_blocks=4, occlusion_dim=8, occlusion_channels=(4, 8),
-        occlusion_margin_m=0.01, kl_anneal_steps=10,
+        occlusion_margin_m=0.01, kl_anneal_steps=10, kl_cycle_steps=20,
     ),
 }
 

@@ -92,10 +92,10 @@ class OctreeCVAE(nn.Module):
 
 
 def kl_divergence(mu_q: torch.Tensor, logvar_q: torch.Tensor, mu_p: torch.Tensor, logvar_p: torch.Tensor) -> torch.Tensor:
-    """KL(q || p) of diagonal Gaussians, summed over z: (O, z) x 4 -> (O,) (torch.distributions)."""
+    """KL(q || p) of diagonal Gaussians per z dimension: (O, z) x 4 -> (O, z) (torch.distributions)."""
     q = torch.distributions.Normal(mu_q, (0.5 * logvar_q).exp())
     p = torch.distributions.Normal(mu_p, (0.5 * logvar_p).exp())
-    return torch.distributions.kl_divergence(q, p).sum(1)
+    return torch.distributions.kl_divergence(q, p)
 
 
 def reparameterize(mu: torch.Tensor, logvar: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:

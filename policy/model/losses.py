@@ -10,7 +10,9 @@
 The closing direction is compared up to its sign (a parallel gripper turned by 180 deg about the
 approach is the same grasp). The paper uses cross entropy on binned quality / angle / width /
 depth; this implementation regresses them (L1 and cosine), as the brief of this project asks.
-``w_kl(step)`` grows linearly from 0 to ``kl_weight`` over ``kl_anneal_steps``.
+``w_kl(step)`` grows linearly from 0 to ``kl_weight`` over ``kl_anneal_steps`` and restarts every
+``kl_cycle_steps`` (cyclical annealing). ``kl_active_dims`` (logged, not in the total) counts the
+z dimensions whose batch-mean KL exceeds 0.01 nat: 0 means the posterior collapsed onto the prior.
 """
 
 from __future__ import annotations
@@ -24,10 +26,12 @@ __all__ = ["kl_weight_at", "zerograsp_loss"]
 
 
 def kl_weight_at(config: ModelConfig, step: int | None) -> float:
-    """Annealed KL weight at optimisation ``step`` (None: fully annealed)."""
+    """Annealed KL weight at optimisation ``step`` (None: fully annealed): a linear ramp over
+    ``kl_anneal_steps``, restarted every ``kl_cycle_steps`` (cyclical annealing; 0 = one ramp)."""
     if step is None or config.kl_anneal_steps <= 0:
         return config.kl_weight
-    return config.kl_weight * min(1.0, step / config.kl_anneal_steps)
+    s = step % config.kl_cycle_steps if config.kl_cycle_steps > 0 else step
+    return config.kl_weight * min(1.0, s / config.kl_anneal_steps)
 
 
 def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -83,6 +87,7 @@ def zerograsp_loss(pred: dict, batch, config: ModelConfig, step: int | None = No
              + w.angle_weight * terms["angle"] + w.width_weight * terms["width"] + w.depth_weight * terms["depth"])
     if "kl" in pred:
         terms["kl"] = pred["kl"].mean()
+        terms["kl_active_dims"] = (pred["kl_per_dim"].detach().mean(0) > 0.01).sum().to(terms["kl"].dtype)
         total = total + kl_weight_at(config, step) * terms["kl"]
     terms["total"] = total
     return total, terms

@@ -206,7 +206,8 @@ class ZeroGraspNet(nn.Module):
             ``logits`` {level: (nnum_out[level],)} split logits, ``octree_out``, the finest
             attributes (every node of ``octree_out`` at the finest level, see the module
             docstring), and with the CVAE ``z`` (O, z_dim), ``prior_mu`` / ``prior_logvar`` and,
-            from the posterior, ``kl`` (O,); with occlusion ``occlusion_fields``.
+            from the posterior, ``kl`` (O,) and ``kl_per_dim`` (O, z_dim); with occlusion
+            ``occlusion_fields``.
         """
         cfg = self.config
         lat, fin = cfg.latent_depth, cfg.depth
@@ -229,7 +230,8 @@ class ZeroGraspNet(nn.Module):
                     raise ZeroGraspError("z_source='posterior' needs a batch built with targets")
                 mu_q, logvar_q = self.cvae.posterior_dist(x, octree_in, lat, batch.octree_gt)
                 z = reparameterize(mu_q, logvar_q, generator)
-                out["kl"] = kl_divergence(mu_q, logvar_q, mu_p, logvar_p)
+                out["kl_per_dim"] = kl_divergence(mu_q, logvar_q, mu_p, logvar_p)
+                out["kl"] = out["kl_per_dim"].sum(1)
             else:
                 z = mu_p if z_source == "prior_mean" else reparameterize(mu_p, logvar_p, generator)
             x = self.z_fuse(torch.cat([x, z[obj]], 1))
