@@ -10,6 +10,7 @@ import sys
 import time
 
 import numpy as np
+import pytest
 
 from policy.data.generate import generate
 from policy.data.shards import read_npz
@@ -65,3 +66,27 @@ def test_generations_of_two_splits_into_one_folder_keep_each_others_shards(tmp_p
     disk = Manifest(tmp_path)
     assert sorted(disk.shards("train")) == ["shard_00000.npz", "shard_00001.npz"]
     assert list(disk.shards("val")) == ["shard_00000.npz"] and disk.data["config"] == {"seed": 0}
+
+
+def test_a_scene_whose_simulation_fails_is_redrawn_and_the_run_goes_on(monkeypatch, tiny_data_config):
+    from policy.data import generate as gen
+    from policy.data.object_sets import ObjectSet
+    from zerograsp_env.errors import PhysicsError, ZeroGraspError
+
+    objects = ObjectSet(tiny_data_config.object_set)
+    kind, planned = gen.scene_plan(tiny_data_config, objects, "train", 0)
+    draws = []
+
+    def flaky(assets, config, rng, kind):
+        draws.append(rng.integers(1 << 62))
+        if len(draws) == 1:
+            raise PhysicsError("simulation diverged at t=0.1 s")
+        return {"object_ids": [a.name for a in assets]}
+
+    monkeypatch.setattr(gen, "render_scene", flaky)
+    scene, retry = gen._render_with_retries(tiny_data_config, objects, "train", 0, kind, planned)
+    assert retry == 1 and scene["object_ids"] == planned and draws[0] != draws[1]  # a new layout draw
+    draws.clear()
+    monkeypatch.setattr(gen, "render_scene", lambda *a: (_ for _ in ()).throw(PhysicsError("diverged")))
+    with pytest.raises(ZeroGraspError, match=r"train scene 0 .* failed 3 times: diverged"):
+        gen._render_with_retries(tiny_data_config, objects, "train", 0, kind, planned)

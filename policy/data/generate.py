@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from zerograsp_env.cli import add_config_arguments, command, config_from_args, config_parser
-from zerograsp_env.errors import ZeroGraspError
+from zerograsp_env.errors import PhysicsError, ZeroGraspError
 from zerograsp_env.parallel import BACKENDS, run_tasks
 
 from .executed_labels import OUTCOMES, ExecutedLabelConfig
@@ -114,6 +114,25 @@ def _object_task(root: str, config: GenerateConfig, object_id: str) -> dict:
     )
 
 
+#: Draws of a scene whose simulation fails (diverges, or a clutter scene keeps no object)
+#: before the generation gives up; retry k > 0 re-draws the layout from ``(seed, split, index,
+#: "scene", k)`` (retry 0 is the scene's own seed, so scenes that succeed are unchanged).
+_SCENE_RETRIES = 3
+
+
+def _render_with_retries(config: GenerateConfig, objects: ObjectSet, split: str, index: int, kind: str,
+                         planned: list[str]) -> tuple[dict, int]:
+    """``render_scene`` of scene ``index``, re-drawn on a physics failure; (scene, retry used)."""
+    assets = [objects.asset(i) for i in planned]
+    for retry in range(_SCENE_RETRIES):
+        parts = (config.seed, split, index, "scene") + ((retry,) if retry else ())
+        try:
+            return render_scene(assets, config.scene, np.random.default_rng(_seed(*parts)), kind), retry
+        except (PhysicsError, ZeroGraspError) as err:
+            last = err
+    raise ZeroGraspError(f"{split} scene {index} ({kind}, objects {planned}) failed {_SCENE_RETRIES} times: {last}")
+
+
 def _shard_task(root: str, config: GenerateConfig, split: str, shard: int, scene_indices: list[int]) -> dict:
     """Render and label the scenes of one shard and write it atomically."""
     t0 = time.perf_counter()
@@ -122,14 +141,15 @@ def _shard_task(root: str, config: GenerateConfig, split: str, shard: int, scene
     n_pos = n_neg = 0
     for j, index in enumerate(scene_indices):
         kind, planned = scene_plan(config, objects, split, index)
-        rng = np.random.default_rng(_seed(config.seed, split, index, "scene"))
-        scene = render_scene([objects.asset(i) for i in planned], config.scene, rng, kind)
+        scene, retry = _render_with_retries(config, objects, split, index, kind, planned)
         ids = scene["object_ids"]
         records = [load_object_record(root, i) for i in ids]
         labels = scene_grasp_labels(scene["poses"], scene["placed"], records, config.scene)
         p = f"s{j:03d}/"
         arrays[p + "scene_index"] = np.int64(index)
         arrays[p + "kind"] = np.array(kind)
+        if retry:
+            arrays[p + "retry"] = np.int64(retry)
         arrays[p + "object_ids"] = np.array(ids)
         arrays[p + "families"] = np.array([objects.family(i) for i in ids])
         arrays[p + "poses"] = scene["poses"].astype(np.float64)
