@@ -20,6 +20,7 @@ anything, ``module:attribute`` (``my_package.my_module:MyPolicy``) names one dir
 from __future__ import annotations
 
 import importlib
+import time
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 from typing import Any, Protocol, runtime_checkable
@@ -33,9 +34,11 @@ from .hand import MAX_OPENING_M
 
 __all__ = [
     "ENTRY_POINT_GROUP",
+    "Decision",
     "Policy",
     "PolicyOutput",
     "check_policy_name",
+    "decide",
     "fallback_grasp",
     "is_privileged",
     "make_policy",
@@ -86,6 +89,49 @@ class Policy(Protocol):
 
     def act(self, obs: dict) -> PolicyOutput:
         """Choose a grasp from an observation of ``ZeroGraspPick-v0``."""
+
+
+@dataclass
+class Decision:
+    """One guarded call of a policy (:func:`decide`).
+
+    Attributes:
+        output: What the policy returned (an empty :class:`PolicyOutput` if it failed).
+        action: (8,) float32 env action of ``output.grasp``; all NaN when there is none.
+        error: ``"ExceptionType: message"`` when the policy raised or returned something that
+            is not a :class:`PolicyOutput` with a :class:`Grasp` (or None); else None.
+        seconds: Wall time of the call [s].
+    """
+
+    output: PolicyOutput
+    action: np.ndarray
+    error: str | None
+    seconds: float
+
+
+def decide(policy: Policy, obs: dict, privileged_objects: list | None = None) -> Decision:
+    """Ask ``policy`` for a grasp without letting a policy bug end an evaluation.
+
+    A policy that raises, or returns garbage, gives a :class:`Decision` with ``error`` set and
+    an all-NaN action; evaluations record that attempt as the policy's failure and go on.
+
+    Args:
+        policy: The policy.
+        obs: The observation.
+        privileged_objects: Ground truth for a privileged policy (passed as its second argument).
+    """
+    t0 = time.perf_counter()
+    error = None
+    try:
+        out = policy.act(obs) if privileged_objects is None else policy.act(obs, privileged_objects)
+        if not isinstance(out, PolicyOutput):
+            raise TypeError(f"act() returned {type(out).__name__}, not a PolicyOutput")
+        if out.grasp is not None and not isinstance(out.grasp, Grasp):
+            raise TypeError(f"PolicyOutput.grasp is a {type(out.grasp).__name__}, not a Grasp or None")
+        action = np.full(8, np.nan, np.float32) if out.grasp is None else np.asarray(out.grasp.to_action(), np.float32)
+    except Exception as exc:  # noqa: BLE001 - any policy failure is recorded, not raised
+        out, action, error = PolicyOutput(grasp=None), np.full(8, np.nan, np.float32), f"{type(exc).__name__}: {exc}"
+    return Decision(out, action, error, time.perf_counter() - t0)
 
 
 def _entry_points() -> dict:

@@ -337,17 +337,20 @@ def run_round(cfg: ClutterRemovalConfig, policy_name: str, seed: int, round_inde
 
     The env and the policy are reset with :func:`round_seed`. A policy that proposes no grasp
     (``out.grasp is None``) steps the env with 8 NaNs ("no grasp proposed": the round ends,
-    not a grasp).
+    not a grasp). So does a policy that raises or returns garbage
+    (:func:`~zerograsp_env.policies.decide`): its round ends with termination ``policy_error``
+    and the message in ``policy_errors``, and the run goes on with the next round.
 
     Returns:
         The round's record: ``seed``, ``round``, ``round_seed``, ``presented``, ``cleared``,
         ``left_workspace``, ``grasps``, ``successes``, ``termination``, ``failure_reasons``
         (counts), ``objects`` (per object in label order: ``name``, ``cleared``, ``attempts``,
         ``failure_reasons``), ``attempts`` (per grasp: ``object``, ``label``, ``success``,
-        ``failure_reason``), ``timing`` (``decisions_s``: wall time of every ``policy.act``,
+        ``failure_reason``), ``policy_errors`` (``grasp``, ``error``), ``timing`` (``decisions_s``:
+        wall time of every ``policy.act``,
         ``round_s``: the whole round with the reset).
     """
-    from zerograsp_env.policies import is_privileged
+    from zerograsp_env.policies import decide, is_privileged
 
     if cfg.vgn_weights is not None:  # Ray workers do not always inherit the driver's environment
         os.environ[VGN_WEIGHTS_ENV_VAR] = os.path.abspath(os.path.expanduser(cfg.vgn_weights))
@@ -360,13 +363,15 @@ def run_round(cfg: ClutterRemovalConfig, policy_name: str, seed: int, round_inde
     policy.reset(rs)
     recorder = _round_recorder(cfg, policy_name, seed, round_index, env.unwrapped)
     decisions: list[float] = []
+    policy_errors: list[dict] = []
     done, truncated = False, False
     try:
         while not done:
-            t0 = time.perf_counter()
-            out = policy.act(obs, env.unwrapped.privileged_objects()) if privileged else policy.act(obs)
-            decisions.append(time.perf_counter() - t0)
-            action = np.full(8, np.nan, dtype=np.float32) if out.grasp is None else out.grasp.to_action()
+            d = decide(policy, obs, env.unwrapped.privileged_objects() if privileged else None)
+            out, action = d.output, d.action  # a policy error proposes nothing: the round ends
+            decisions.append(d.seconds)
+            if d.error is not None:
+                policy_errors.append({"grasp": len(info.get("attempt_log", [])) + 1, "error": d.error})
             prev_obs = obs
             obs, _, terminated, truncated, info = env.step(action)
             done = terminated or truncated
@@ -377,7 +382,7 @@ def run_round(cfg: ClutterRemovalConfig, policy_name: str, seed: int, round_inde
         if recorder is not None:
             recorder.close()
     rnd = info["round"]
-    termination = rnd["termination"] or ("time_limit" if truncated else "unknown")
+    termination = "policy_error" if policy_errors else rnd["termination"] or ("time_limit" if truncated else "unknown")
     return {
         "seed": int(seed),
         "round": int(round_index),
@@ -393,6 +398,7 @@ def run_round(cfg: ClutterRemovalConfig, policy_name: str, seed: int, round_inde
                      "failure_reasons": list(o["failure_reasons"])} for o in info["objects"]],
         "attempts": [{"object": a["object"], "label": a["object_label"], "success": bool(a["success"]),
                       "failure_reason": a["failure_reason"]} for a in info["attempt_log"]],
+        "policy_errors": policy_errors,
         "timing": {"decisions_s": [round(t, 4) for t in decisions],
                    "round_s": round(time.perf_counter() - t_round, 4)},
     }

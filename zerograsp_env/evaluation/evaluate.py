@@ -143,9 +143,12 @@ def run_scene(cfg: EvalConfig, scene: int, recorder=None, env=None) -> dict:
         env: Optional env to reuse (else one is made and closed).
 
     Returns:
-        ``{"objects": [...], "attempts": [...], "policy_time_s": [...], "execution_time_s": [...]}``
+        ``{"objects": [...], "attempts": [...], "policy_errors": [...], "policy_time_s": [...],
+        "execution_time_s": [...]}``; a policy that raises or returns garbage
+        (:func:`~zerograsp_env.policies.decide`) costs that attempt (sent as an all-NaN action,
+        an ``invalid_action`` of the env) and is listed in ``policy_errors`` with its message.
     """
-    from zerograsp_env.policies import fallback_grasp, is_privileged, make_policy
+    from zerograsp_env.policies import decide, fallback_grasp, is_privileged, make_policy
 
     own_env = env is None
     env = make_env(cfg) if own_env else env
@@ -156,20 +159,19 @@ def run_scene(cfg: EvalConfig, scene: int, recorder=None, env=None) -> dict:
     policy.reset(seed)
     if recorder:
         recorder.log_static_scene(env.unwrapped.sim)
-    policy_times, exec_times = [], []
+    policy_times, exec_times, policy_errors = [], [], []
     done = False
     try:
         while not done:
-            t0 = time.perf_counter()
-            out = policy.act(obs, env.unwrapped.privileged_objects()) if privileged else policy.act(obs)
-            policy_times.append(time.perf_counter() - t0)
-            grasp = out.grasp if out.grasp is not None else fallback_grasp(obs)
-            if grasp is None:  # nothing visible: the protocol still needs an attempt
-                action = np.full(8, np.nan, dtype=np.float32)
-            else:
-                action = grasp.to_action()
-            if out.grasp is None and grasp is not None:
-                out.grasp = grasp
+            d = decide(policy, obs, env.unwrapped.privileged_objects() if privileged else None)
+            out, action = d.output, d.action
+            policy_times.append(d.seconds)
+            if d.error is not None:  # the attempt goes to the env as "no grasp": the policy's failure
+                policy_errors.append({"attempt": len(info.get("attempt_log", [])) + 1, "error": d.error})
+            elif out.grasp is None:
+                grasp = fallback_grasp(obs)
+                if grasp is not None:  # nothing visible: the protocol still needs an attempt
+                    out.grasp, action = grasp, grasp.to_action()
             prev_obs = obs
             t0 = time.perf_counter()
             obs, _, terminated, truncated, info = env.step(action)
@@ -186,6 +188,7 @@ def run_scene(cfg: EvalConfig, scene: int, recorder=None, env=None) -> dict:
     return {
         "objects": objects,
         "attempts": [dict(a, scene=scene) for a in info["attempt_log"]],
+        "policy_errors": [dict(e, scene=scene) for e in policy_errors],
         "policy_time_s": policy_times,
         "execution_time_s": exec_times,
     }
@@ -314,7 +317,8 @@ def summarize(results: list[dict], cfg: EvalConfig) -> dict:
     Keys: success_rate (objects picked / objects), first_attempt_success_rate, mean_attempts,
     objects (scene, name, attempts, success, failure_reasons), failure_reason_counts,
     policy_time_per_attempt_s / execution_time_per_attempt_s (medians),
-    policy_time_per_attempt_mean_s (mean), policy, seed, scenes.
+    policy_time_per_attempt_mean_s (mean), policy_errors (scene, attempt, error of every call
+    in which the policy raised or returned garbage), policy, seed, scenes.
     """
     objects = [o for r in results for o in r["objects"]]
     n = max(len(objects), 1)
@@ -334,6 +338,7 @@ def summarize(results: list[dict], cfg: EvalConfig) -> dict:
         "objects": [
             {k: o[k] for k in ("scene", "name", "attempts", "success", "failure_reasons")} for o in objects
         ],
+        "policy_errors": [e for r in results for e in r.get("policy_errors", [])],
         "policy_time_per_attempt_s": round(float(np.median(ptimes)), 4) if ptimes else None,
         "policy_time_per_attempt_mean_s": round(float(np.mean(ptimes)), 4) if ptimes else None,
         "execution_time_per_attempt_s": round(float(np.median(etimes)), 4) if etimes else None,
