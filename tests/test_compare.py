@@ -70,10 +70,12 @@ def test_every_policy_saw_the_same_scenes_and_objects(run):
 def test_same_config_reuses_policy_json_and_force_reruns(run, tmp_path, monkeypatch):
     out = tmp_path / "copy"
     shutil.copytree(run, out)
-    calls = []
+    calls, checkpoints = [], []
 
-    def fake_evaluate(cfg, progress=True):
+    def fake_evaluate(cfg, progress=True, checkpoint=None):
         calls.append(cfg.policy)
+        checkpoints.append(checkpoint)
+        checkpoint.write_text("")  # what a run leaves while it runs
         return json.loads((run / f"{cfg.policy}.json").read_text())["summary"]
 
     monkeypatch.setattr(compare_mod, "evaluate", fake_evaluate)
@@ -84,6 +86,9 @@ def test_same_config_reuses_policy_json_and_force_reruns(run, tmp_path, monkeypa
     assert calls == []  # workers do not change results: still reused
     result = compare(dataclasses.replace(cfg, seed=5), progress=False)  # another config
     assert calls == list(POLICIES) and result["reused"] == {p: False for p in POLICIES}
+    # each policy resumes from its own scenes file beside its JSON, removed once the JSON is written
+    assert [c.name for c in checkpoints] == [f"{p}.partial.jsonl" for p in POLICIES]
+    assert not any(c.exists() for c in checkpoints)
     compare(dataclasses.replace(cfg, seed=5, force=True), progress=False)
     assert calls == list(POLICIES) * 2
     compare(dataclasses.replace(cfg, seed=5, threads=2), progress=False)  # threads change network results
@@ -235,7 +240,7 @@ def test_markdown_shows_the_pairwise_table(tmp_path):
 def test_every_shared_setting_reaches_each_evaluation(tmp_path, monkeypatch):
     seen = []
 
-    def fake_evaluate(cfg, progress=True):
+    def fake_evaluate(cfg, progress=True, checkpoint=None):
         seen.append(cfg)
         return SUMMARIES["p"]
 

@@ -164,9 +164,17 @@ def _reuse_or_compute(path: Path, key_field: str, key, value_field: str, force: 
 
 
 def _run_policy(eval_cfg: EvalConfig, objects: dict, path: Path, cfg: CompareConfig, progress: bool) -> tuple[dict, bool]:
-    """The summary of one policy, reused from ``path`` when its config matches; (summary, reused)."""
-    return _reuse_or_compute(path, "config", _run_key(eval_cfg, objects), "summary", cfg.force,
-                             lambda: evaluate(eval_cfg, progress=progress))
+    """The summary of one policy, reused from ``path`` when its config matches; (summary, reused).
+
+    While it runs, its finished scenes are kept in ``<policy>.partial.jsonl`` beside ``path``, so a
+    killed comparison resumes inside the policy it was running."""
+    partial = path.with_name(path.stem + ".partial.jsonl")
+    if cfg.force:
+        partial.unlink(missing_ok=True)
+    summary, reused = _reuse_or_compute(path, "config", _run_key(eval_cfg, objects), "summary", cfg.force,
+                                        lambda: evaluate(eval_cfg, progress=progress, checkpoint=partial))
+    partial.unlink(missing_ok=True)
+    return summary, reused
 
 
 def _graspability(eval_cfg: EvalConfig, objects: dict, cfg: CompareConfig, path: Path, progress: bool) -> dict:

@@ -14,6 +14,8 @@ threads, so results do not depend on ``--workers`` (scenes run in separate proce
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import numbers
 import os
 import shutil
@@ -242,7 +244,8 @@ def scene_tasks(cfg: EvalConfig, record_dir: str | None = None) -> list[tuple]:
             for i in range(cfg.scenes)]
 
 
-def evaluate(cfg: EvalConfig, workers: int | None = None, record: str | None = None, progress: bool = True) -> dict:
+def evaluate(cfg: EvalConfig, workers: int | None = None, record: str | None = None, progress: bool = True,
+             checkpoint: str | Path | None = None) -> dict:
     """Run ``cfg.scenes`` scenes and summarise them (see :func:`summarize`).
 
     Scenes run through :func:`zerograsp_env.parallel.run_tasks`: inline with one worker (one
@@ -252,11 +255,17 @@ def evaluate(cfg: EvalConfig, workers: int | None = None, record: str | None = N
     timeline; a parallel run records each scene in its own process and merges the files into
     ``record`` (one recording per scene inside the file).
 
+    With ``checkpoint`` (a ``.jsonl`` file), every finished scene is appended to it (flushed to
+    disk) and scenes found there from a run of the same configuration are not run again, so a
+    run that was killed continues where it stopped and gives the same results (a last line cut
+    by the kill is ignored). The caller deletes the file once the final results are written.
+
     Args:
         cfg: The run.
         workers: Scene processes (default ``cfg.workers``).
-        record: Rerun recording to write (``.rrd``).
+        record: Rerun recording to write (``.rrd``); it holds the scenes this call runs.
         progress: Progress bar.
+        checkpoint: Scene-results file to resume from and append to, or None.
 
     Raises:
         ZeroGraspError: Unknown policy name, bad ``workers``.
@@ -269,24 +278,37 @@ def evaluate(cfg: EvalConfig, workers: int | None = None, record: str | None = N
         raise ZeroGraspError(f"workers must be >= 1, got {workers}")
     check_policy_name(cfg.policy)
     t0 = time.perf_counter()
+    results: list = [None] * cfg.scenes
+    key = _run_key(cfg)
+    for scene, res in _read_checkpoint(checkpoint, key):
+        if scene < cfg.scenes:
+            results[scene] = res
+    todo = [i for i in range(cfg.scenes) if results[i] is None]
     tmp = tempfile.mkdtemp(prefix="zerograsp_rec_") if record and workers > 1 else None
     serial = _SerialScenes(record) if workers <= 1 else None
     if serial is not None:
-        fn, jobs = serial, [(cfg, i) for i in range(cfg.scenes)]
+        fn, jobs = serial, [(cfg, i) for i in todo]
     else:
-        fn, jobs = _run_scene_job, scene_tasks(cfg, tmp)
-    results: list = [None] * cfg.scenes
+        all_jobs = scene_tasks(cfg, tmp)
+        fn, jobs = _run_scene_job, [all_jobs[i] for i in todo]
+    log = open(checkpoint, "a", encoding="utf-8") if checkpoint else None
     try:
-        for i, res in run_tasks(fn, jobs, workers=workers, desc=cfg.policy, progress=progress,
+        for j, res in run_tasks(fn, jobs, workers=workers, desc=cfg.policy, progress=progress,
                                 initializer=_limit_threads, initargs=(cfg.threads,), unit="scene",
                                 postfix=_postfix):
-            results[i] = res
+            results[todo[j]] = res
+            if log is not None:
+                log.write(json.dumps({"key": key, "scene": todo[j], "result": res}) + "\n")
+                log.flush()
+                os.fsync(log.fileno())
         if serial is not None:
             serial.close()  # flushes the recording
             serial = None
         if tmp:
             _merge_recordings([j[2] for j in jobs], record)
     finally:
+        if log is not None:
+            log.close()
         if serial is not None:
             serial.close()
         if tmp:
@@ -294,6 +316,27 @@ def evaluate(cfg: EvalConfig, workers: int | None = None, record: str | None = N
     summary = summarize(results, cfg)
     summary["wall_time_s"] = round(time.perf_counter() - t0, 3)
     return summary
+
+
+def _run_key(cfg: EvalConfig) -> str:
+    """Hash of everything that decides a run's results (``workers`` does not)."""
+    fields = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "workers"}
+    return hashlib.sha256(json.dumps(fields, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _read_checkpoint(path: str | Path | None, key: str) -> list[tuple[int, dict]]:
+    """(scene, result) of the lines of ``path`` written by a run with ``key``; a cut line is skipped."""
+    if path is None or not Path(path).is_file():
+        return []
+    done = []
+    for line in Path(path).read_text(encoding="utf-8").splitlines():
+        try:
+            entry = json.loads(line)
+        except json.JSONDecodeError:  # the last line of a killed run
+            continue
+        if entry.get("key") == key:
+            done.append((int(entry["scene"]), entry["result"]))
+    return done
 
 
 def _postfix(done: list[dict]) -> dict:
@@ -387,10 +430,13 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     cfg = config_from_args(EvalConfig, args)
     check_policy_name(cfg.policy)
-    summary = evaluate(cfg, record=args.record, progress=not args.quiet)
+    # with --json, finished scenes go to FILE.partial.jsonl, so a killed run resumes from them
+    checkpoint = f"{args.json}.partial.jsonl" if args.json else None
+    summary = evaluate(cfg, record=args.record, progress=not args.quiet, checkpoint=checkpoint)
     print(format_table(summary))
     if args.json:
         write_json(args.json, summary)
+        Path(checkpoint).unlink(missing_ok=True)
     if args.record:
         print(f"recording written to {args.record}")
     return 0
