@@ -72,6 +72,22 @@ def _lr_at(cfg: TrainConfig, step: int) -> float:
     return cfg.lr * 0.5 * (1.0 + math.cos(math.pi * min(1.0, t)))
 
 
+def _truncate_log(log_path: Path, step: int) -> None:
+    """Drop the log rows after ``step`` (a run killed between two checkpoints logged steps that
+    the resumed run does again) and a last line the kill cut short."""
+    if not log_path.is_file():
+        return
+    kept = []
+    for line in log_path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if int(row.get("step", 0)) <= step:
+            kept.append(line)
+    atomic_write_bytes(log_path, ("\n".join(kept) + "\n" if kept else "").encode())
+
+
 def _save_atomic(obj, path: Path) -> None:
     buf = io.BytesIO()
     torch.save(obj, buf)
@@ -198,6 +214,7 @@ def train(data: str, config_name: str, out: str, cfg: TrainConfig, resume: bool 
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
         step, elapsed = int(state["step"]), float(state["elapsed_s"])
+        _truncate_log(log_path, step)
 
     train_set = GraspSceneDataset(data, "train", seed=cfg.seed)
     val_set = GraspSceneDataset(data, "val", seed=cfg.seed + 1)

@@ -84,3 +84,49 @@ def test_reconstruction_evaluation_reports_both_methods(run):
     assert obs["objects"] > 0 and 0 <= obs["f1"] <= 100 and obs["chamfer_mm"] > 0
     assert res["zerograsp"]["objects"] == obs["objects"]
     assert set(res["per_family"]) <= {"box", "can", "bottle", "composite"}
+
+
+def test_a_training_killed_mid_run_resumes_from_its_last_checkpoint(tiny_dataset, tmp_path):
+    """SIGKILL (no clean-up runs) after a few steps with a checkpoint every step; --resume goes on
+    from the checkpoint's step and the log has every step once."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    root, _ = tiny_dataset
+    out = tmp_path / "killed"
+    argv = [sys.executable, "-m", "policy.train", "--data", str(root), "--config", "tiny", "--out", str(out),
+            "--steps", "40", "--batch-scenes", "1", "--val-every", "1000", "--val-scenes", "1", "--log-every", "1",
+            "--num-workers", "0", "--warmup-steps", "1", "--checkpoint-minutes", "0", "--threads", "1"]
+    proc = subprocess.Popen(argv + ["--quiet"], env=dict(os.environ), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)
+    log = out / "log.jsonl"
+    deadline = time.time() + 300
+    try:
+        while time.time() < deadline and proc.poll() is None:
+            if log.is_file() and log.read_text().count('"train"') >= 3:
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, f"training ended before it could be killed: {proc.stderr.read()!r}"
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.wait(30)
+    saved = torch.load(out / "checkpoint.pt", weights_only=False)["step"]
+    assert 1 <= saved < 40
+    res = train(str(root), "tiny", str(out), TrainConfig(**{**FAST.__dict__, "steps": saved + 2}), resume=True,
+                progress=False)
+    assert res["steps"] == saved + 2
+    steps = [json.loads(line)["step"] for line in log.read_text().splitlines() if '"train"' in line]
+    assert steps == list(range(1, saved + 3))  # the steps logged after the checkpoint are not doubled
+
+
+def test_resuming_drops_the_log_rows_after_the_checkpoint(tmp_path):
+    from policy.train import _truncate_log
+
+    log = tmp_path / "log.jsonl"
+    rows = [json.dumps({"kind": "train", "step": s}) for s in range(1, 6)] + [json.dumps({"kind": "val", "step": 4})]
+    log.write_text("\n".join(rows) + '\n{"kind": "train", "st')  # the kill cut the last line
+    _truncate_log(log, 3)
+    assert [json.loads(line)["step"] for line in log.read_text().splitlines()] == [1, 2, 3]
