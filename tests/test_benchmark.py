@@ -102,3 +102,25 @@ def test_cli_prints_every_figure_and_writes_the_json(tmp_path, monkeypatch, caps
     assert bench.main(["--repeats", "0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: ") and "repeats" in err[0]
+
+
+def test_soak_runs_every_env_and_reports_rate_and_memory(capsys):
+    from zerograsp_env.evaluation.benchmark import SOAK_ENVS, main, resident_memory_mb
+
+    assert resident_memory_mb() > 10.0
+    assert main(["--soak", "2", "--soak-every", "1"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    reports = [line for line in lines if "episodes" in line and "/ min" in line]
+    assert [line.split()[0] for line in reports] == [env for env in SOAK_ENVS for _ in range(2)]
+    assert all("RSS" in line for line in reports)
+    assert sum("RSS growth" in line for line in lines) == len(SOAK_ENVS)
+
+
+def test_soak_arguments_are_checked(capsys):
+    from zerograsp_env.evaluation.benchmark import main
+
+    try:
+        rc = main(["--soak", "-1"])
+    except SystemExit as exit_:
+        rc = exit_.code
+    assert rc == 2 and "soak must be >= 0" in capsys.readouterr().err

@@ -10,6 +10,12 @@ scene (robot holding still), wall time per grasp attempt (oracle grasps, full pi
 time per IK solve and per trajectory (joint motion and 10 cm Cartesian line), the network's
 inference time on one scene and the time of one whole ``zerograsp`` decision (with the env's
 masks and with masks from depth) with its stages. Policies are found through the registry.
+
+Soak (``zerograsp-benchmark --soak 200``): instead of the figures, ``--soak`` episodes of each env
+(``ZeroGraspPick-v0``, ``ZeroGraspClutterRemoval-v0``), one env each, reset with seeds ``seed``,
+``seed + 1``, ...; every attempt is the fallback grasp (a cheap policy: the soak tests the envs,
+not a policy). Every ``soak_every`` episodes it prints the episodes per minute and the resident
+memory; the JSON has those rows and, per env, the memory growth after the first report.
 """
 
 from __future__ import annotations
@@ -26,8 +32,11 @@ from zerograsp_env.errors import ZeroGraspError
 
 from .output import write_json
 
-__all__ = ["BenchmarkConfig", "attempt_figures", "decision_time", "main", "median_rate", "median_time",
-           "run_benchmark"]
+__all__ = ["BenchmarkConfig", "SOAK_ENVS", "attempt_figures", "decision_time", "main", "median_rate", "median_time",
+           "resident_memory_mb", "run_benchmark", "soak"]
+
+#: The envs of the soak run.
+SOAK_ENVS = ("ZeroGraspPick-v0", "ZeroGraspClutterRemoval-v0")
 
 
 @dataclass(frozen=True)
@@ -37,16 +46,22 @@ class BenchmarkConfig:
     Attributes:
         repeats: Repeats of every timed call (some figures use a quarter of them, at least 3).
         attempts: Grasp attempts timed (oracle grasps).
-        seed: Seed of the scene and of the IK targets.
+        seed: Seed of the scene and of the IK targets (of the first soak episode).
+        soak: Episodes per env of a soak run instead of the speed figures (0: the figures).
+        soak_every: Episodes between two soak reports.
     """
 
     repeats: int = 20
     attempts: int = 6
     seed: int = 0
+    soak: int = 0
+    soak_every: int = 10
 
     def __post_init__(self) -> None:
         if self.repeats < 1 or self.attempts < 1:
             raise ZeroGraspError(f"repeats and attempts must be >= 1, got {self.repeats} and {self.attempts}")
+        if self.soak < 0 or self.soak_every < 1:
+            raise ZeroGraspError(f"soak must be >= 0 and soak_every >= 1, got {self.soak} and {self.soak_every}")
 
 
 def median_time(fn: Callable[[], object], repeats: int, clock: Callable[[], float] = time.perf_counter) -> float:
@@ -219,6 +234,60 @@ LABELS = {
 }
 
 
+def resident_memory_mb() -> float:
+    """Resident memory of this process [MB] (``VmRSS`` of ``/proc/self/status``; the peak where
+    that file does not exist)."""
+    try:
+        for line in open("/proc/self/status"):
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def soak(episodes: int, seed: int = 0, every: int = 10, report: Callable[[str], object] = print) -> dict:
+    """Run ``episodes`` episodes of each of :data:`SOAK_ENVS` (module docstring).
+
+    Returns:
+        ``rows`` (env, episodes, episodes_per_min, rss_mb per report), and per env
+        ``rss_growth_mb`` (last report minus the first) and ``episodes``.
+    """
+    import gymnasium as gym
+
+    import zerograsp_env  # noqa: F401
+    from zerograsp_env.policies import fallback_grasp
+
+    rows, per_env = [], {}
+    for env_id in SOAK_ENVS:
+        env = gym.make(env_id)
+        t0 = time.perf_counter()
+        first = None
+        try:
+            for e in range(episodes):
+                obs, _ = env.reset(seed=seed + e)
+                done = False
+                while not done:
+                    grasp = fallback_grasp(obs)
+                    action = np.full(8, np.nan, np.float32) if grasp is None else grasp.to_action()
+                    obs, _, terminated, truncated, _ = env.step(action)
+                    done = terminated or truncated
+                if (e + 1) % every == 0 or e + 1 == episodes:
+                    row = {"env": env_id, "episodes": e + 1, "rss_mb": round(resident_memory_mb(), 1),
+                           "episodes_per_min": round((e + 1) / max(time.perf_counter() - t0, 1e-9) * 60.0, 2)}
+                    first = row if first is None else first
+                    rows.append(row)
+                    report(f"{env_id:<28} {row['episodes']:>5} episodes  {row['episodes_per_min']:>7.2f} / min  "
+                           f"RSS {row['rss_mb']:.1f} MB")
+        finally:
+            env.close()
+        per_env[env_id] = {"episodes": episodes, "rss_growth_mb": round(rows[-1]["rss_mb"] - first["rss_mb"], 1)
+                           if first else None}
+    return {"rows": rows, "envs": per_env}
+
+
 def format_figures(res: dict) -> str:
     """The figures as aligned text lines (one per figure, then the network's and stages' notes)."""
     lines = [f"{label.format(scene_objects=res.get('scene_objects')):<52} {res.get(key)}"
@@ -243,8 +312,13 @@ def build_parser():
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     cfg = config_from_args(BenchmarkConfig, args)
-    res = run_benchmark(cfg.repeats, cfg.attempts, cfg.seed)
-    print(format_figures(res))
+    if cfg.soak:
+        res = soak(cfg.soak, cfg.seed, cfg.soak_every)
+        print("\n".join(f"{k}: RSS growth {v['rss_growth_mb']} MB over {v['episodes']} episodes"
+                        for k, v in res["envs"].items()))
+    else:
+        res = run_benchmark(cfg.repeats, cfg.attempts, cfg.seed)
+        print(format_figures(res))
     if args.json:
         write_json(args.json, res)
     return 0
