@@ -22,9 +22,10 @@ import trimesh
 from scipy.spatial import ConvexHull, QhullError
 
 from .cache import atomic_write_bytes, cache_dir, content_hash
+from .errors import MeshLoadError
 from .mesh_repair import convex_hull_or_none
 
-__all__ = ["MAX_HULL_VERTICES", "convex_decomposition"]
+__all__ = ["CONVEX_VOLUME_TOLERANCE", "MAX_HULL_VERTICES", "collision_pieces", "convex_decomposition", "is_convex_mesh"]
 
 _log = logging.getLogger(__name__)
 
@@ -269,3 +270,51 @@ def _write_hulls(path: Path, pieces: Iterable[np.ndarray]) -> None:
     buf = io.BytesIO()
     np.savez(buf, **{f"hull_{i}": p for i, p in enumerate(pieces)})
     atomic_write_bytes(path, buf.getvalue())
+
+
+#: A collision mesh is used as one convex hull when it is watertight and its volume is at least
+#: ``1 - CONVEX_VOLUME_TOLERANCE`` of its convex hull's. The clutter sets' convex collision hulls
+#: have a ratio of 1.0 (a few 0.994-0.999, from vertex rounding); all others are 0.985 or less.
+CONVEX_VOLUME_TOLERANCE = 0.01
+
+
+def is_convex_mesh(mesh: trimesh.Trimesh, tolerance: float = CONVEX_VOLUME_TOLERANCE) -> bool:
+    """Whether a (repaired) mesh is watertight with volume within ``tolerance`` of its hull's."""
+    if not mesh.is_watertight:
+        return False
+    try:
+        hull_volume = float(mesh.convex_hull.volume)
+    except Exception:  # qhull on flat or degenerate input
+        return False
+    return hull_volume > 0.0 and abs(float(mesh.volume)) >= (1.0 - tolerance) * hull_volume
+
+
+def collision_pieces(mesh: trimesh.Trimesh, what: str, decompose: dict) -> list[np.ndarray]:
+    """Convex pieces of a collision mesh an asset provides (repaired, object frame): a URDF's
+    collision geometry or a ``*_collision`` / ``*_vhacd`` file beside a mesh file.
+
+    Each edge-connected body that is convex (:func:`is_convex_mesh`) is one piece, as it is: a
+    convex collision mesh is one hull, and a union of convex pieces (V-HACD output, as in the
+    clutter sets: up to ~80 pieces for a cup) keeps all its pieces. Flat bodies (a stray triangle)
+    are dropped. The remaining bodies are decomposed together by
+    :func:`~zerograsp_env.convex_decomposition.convex_decomposition` (CoACD, cached).
+    """
+    bodies = [mesh] if is_convex_mesh(mesh) else mesh.split(only_watertight=False, repair=False)
+    pieces: list[np.ndarray] = []
+    rest: list[trimesh.Trimesh] = []
+    for body in bodies:
+        if is_convex_mesh(body):
+            hull = _clean_hull(body.vertices, min_volume=0.0)
+            if hull is not None:
+                pieces.append(hull)
+        elif _clean_hull(body.vertices, min_volume=0.0) is not None:
+            rest.append(body)
+    if rest:
+        _log.info("%s: %d of %d bodies are not convex; decomposing them", what, len(rest), len(bodies))
+        try:
+            pieces += convex_decomposition(trimesh.util.concatenate(rest), **decompose)
+        except ValueError as exc:
+            raise MeshLoadError(f"{what}: {exc}") from exc
+    if not pieces:
+        raise MeshLoadError(f"{what} is flat or degenerate")
+    return pieces

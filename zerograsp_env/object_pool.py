@@ -26,7 +26,7 @@ class ObjectPool:
             when a URDF gives no mass).
 
     Files are converted lazily (and CoACD results cached on disk), so a large folder costs only
-    what the scenes use.
+    what the scenes use; :meth:`prepare` converts a whole folder first, in parallel processes.
     """
 
     def __init__(self, object_dir: str | Path | None = None, config: ObjectLoadConfig = ObjectLoadConfig()):
@@ -49,6 +49,27 @@ class ObjectPool:
 
     def __len__(self) -> int:
         return len(self.names)
+
+    def prepare(self, workers: int = 2, progress: bool = True) -> int:
+        """Convert every file of the folder in ``workers`` processes (a progress bar counts the
+        objects), so that later scenes load them from the CoACD cache (milliseconds each).
+
+        The decompositions are cached independently of the object's scale, so this also serves
+        ``scale="normalize"``. Nothing to do for the built-in set.
+
+        Returns:
+            The number of objects converted.
+        """
+        from .parallel import run_tasks
+
+        if not self._files:
+            return 0
+        size = None if self._urdf or self.config.scale == "keep" else float(np.mean(self.config.size_range_m))
+        jobs = [(str(f), self.config, self._urdf, size) for f in self._files]
+        for _ in run_tasks(_convert_file, jobs, workers=min(workers, len(jobs)), desc="objects", progress=progress,
+                           unit="object"):
+            pass
+        return len(jobs)
 
     def __getitem__(self, index: int) -> ObjectAsset:
         """Object ``index`` at its own size (a pool is a lazy sequence of candidate objects)."""
@@ -88,6 +109,14 @@ class ObjectPool:
                 self._files[index], self.config, target_size_m=target_size_m, name=self.names[index]
             )
         return self._cache[key]
+
+
+def _convert_file(path: str, config: ObjectLoadConfig, urdf: bool, size_m: float | None) -> None:
+    """Load one file in a worker process, which fills the decomposition cache."""
+    if urdf:
+        load_urdf_object_asset(path, config)
+    else:
+        load_object_asset(path, config, target_size_m=size_m)
 
 
 def _renamed(asset: ObjectAsset, name: str) -> ObjectAsset:

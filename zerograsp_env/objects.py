@@ -27,15 +27,17 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from .convex_decomposition import MAX_HULL_VERTICES, convex_decomposition
+from .convex_decomposition import MAX_HULL_VERTICES, collision_pieces, convex_decomposition
 from .errors import AssetError, MeshLoadError, ZeroGraspError
 from .mesh_repair import mass_properties, repair_mesh
 
 __all__ = [
+    "COLLISION_FILE_SUFFIXES",
     "MESH_SUFFIXES",
     "MAX_HULL_VERTICES",
     "ObjectAsset",
     "ObjectLoadConfig",
+    "collision_file_for",
     "find_mesh_files",
     "object_names_for_files",
     "load_object_asset",
@@ -169,12 +171,31 @@ def find_mesh_files(directory: str | Path) -> list[Path]:
     files = sorted(
         p for p in root.rglob("*") if p.is_file() and p.suffix.lower() in MESH_SUFFIXES
     )
+    collision = {c for p in files if (c := collision_file_for(p)) is not None}
+    files = [p for p in files if p not in collision]
     if not files:
         raise AssetError(
             f"object directory {str(root)!r} contains no mesh file with a suffix in "
             f"{list(MESH_SUFFIXES)}"
         )
     return files
+
+
+#: A mesh file ``<stem><suffix>.<ext>`` beside ``<stem>.<ext2>`` is that mesh's collision geometry
+#: (convex pieces used as they are, e.g. V-HACD output), not an object of its own.
+COLLISION_FILE_SUFFIXES = ("_collision", "_vhacd")
+
+
+def collision_file_for(path: str | Path) -> Path | None:
+    """The collision mesh file provided beside mesh file ``path`` (``<stem>_collision.*`` or
+    ``<stem>_vhacd.*``, any mesh suffix), or None."""
+    path = Path(path)
+    for suffix in COLLISION_FILE_SUFFIXES:
+        for ext in MESH_SUFFIXES:
+            for candidate in (path.with_name(f"{path.stem}{suffix}{ext}"), path.with_name(f"{path.stem}{suffix}{ext.upper()}")):
+                if candidate.is_file():
+                    return candidate
+    return None
 
 
 def object_names_for_files(paths: Sequence[str | Path]) -> list[str]:
@@ -239,12 +260,16 @@ def load_object_asset(
         )
     mesh, rgba = read_mesh_file(path)
     name = path.stem if name is None else name
+    collision_path = collision_file_for(path)
+    collision = read_mesh_file(collision_path)[0] if collision_path is not None else None
 
     extent = float(np.max(mesh.extents))
     if extent <= 0.0:
         raise MeshLoadError(f"mesh file {str(path)!r} is degenerate (all vertices coincide)")
     if config.scale == "normalize":
         mesh.apply_scale(float(target_size_m) / extent)
+        if collision is not None:
+            collision.apply_scale(float(target_size_m) / extent)
     else:
         lo, hi = KEEP_EXTENT_RANGE_M
         if not lo <= extent <= hi:
@@ -252,7 +277,7 @@ def load_object_asset(
                 f"mesh file {str(path)!r} has a longest extent of {extent:.4g}, which as metres is "
                 f"outside [{lo}, {hi}] m; if it is not in metres, load it with scale='normalize'"
             )
-    return make_object_asset(mesh, name=name, source=str(path), config=config, rgba=rgba)
+    return make_object_asset(mesh, name=name, source=str(path), config=config, rgba=rgba, collision_mesh=collision)
 
 
 def read_mesh_file(path: str | Path) -> tuple[trimesh.Trimesh, np.ndarray | None]:
@@ -300,11 +325,15 @@ def make_object_asset(
     source: str,
     config: ObjectLoadConfig = ObjectLoadConfig(),
     rgba: Sequence[float] | np.ndarray | None = None,
+    collision_mesh: trimesh.Trimesh | None = None,
 ) -> ObjectAsset:
     """Build an object from a mesh already in metres (shared by files and built-ins).
 
     Repairs the mesh, computes mass properties with ``config.density_kg_m3``, moves the origin
-    to the centre of mass and decomposes it into convex hulls.
+    to the centre of mass and decomposes it into convex hulls, or, with ``collision_mesh``
+    (in the mesh's frame), uses the convex pieces that mesh provides
+    (:func:`~zerograsp_env.convex_decomposition.collision_pieces`: CoACD only for its bodies
+    that are not convex).
 
     Args:
         mesh: Surface in [m], any frame; not modified.
@@ -312,6 +341,7 @@ def make_object_asset(
         source: Where it came from (file path or ``"builtin:<name>"``), used in error messages.
         config: Density and decomposition settings (``scale`` is not used here).
         rgba: Colour of shape (4,) (or (3,)) in [0, 1]; default derived from ``name``.
+        collision_mesh: Collision geometry the asset provides [m], or None (CoACD).
 
     Raises:
         MeshLoadError: No faces, non-finite vertices or zero volume; the message names ``source``.
@@ -329,10 +359,16 @@ def make_object_asset(
     props = mass_properties(work, config.density_kg_m3, source)
 
     work.apply_translation(-props.center_of_mass_m)  # object frame: origin at the centre of mass
-    hulls = convex_decomposition(
-        work, threshold=config.coacd_threshold, max_convex_hulls=config.max_convex_hulls,
-        max_concavity=config.coacd_max_concavity_m,
-    )
+    decompose = dict(threshold=config.coacd_threshold, max_convex_hulls=config.max_convex_hulls,
+                     max_concavity=config.coacd_max_concavity_m)
+    if collision_mesh is None:
+        hulls = convex_decomposition(work, **decompose)
+    else:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            pieces = repair_mesh(trimesh.Trimesh(np.array(collision_mesh.vertices, dtype=np.float64),
+                                                 np.array(collision_mesh.faces), process=False))
+        pieces.apply_translation(-props.center_of_mass_m)
+        hulls = collision_pieces(pieces, f"collision mesh of {source!r}", decompose)
     color = _default_color(name) if rgba is None else _as_rgba(rgba)
     return ObjectAsset(
         name=name,

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from .convex_decomposition import _clean_hull, convex_decomposition
+from .convex_decomposition import CONVEX_VOLUME_TOLERANCE, collision_pieces, convex_decomposition, is_convex_mesh
 from .errors import AssetError, MeshLoadError
 from .mesh_repair import mass_properties, repair_mesh
 from .objects import (
@@ -60,10 +60,6 @@ __all__ = [
 
 _log = logging.getLogger(__name__)
 
-#: A collision mesh is used as one convex hull when it is watertight and its volume is at least
-#: ``1 - CONVEX_VOLUME_TOLERANCE`` of its convex hull's. The clutter sets' convex collision hulls
-#: have a ratio of 1.0 (a few 0.994-0.999, from vertex rounding); all others are 0.985 or less.
-CONVEX_VOLUME_TOLERANCE = 0.01
 
 
 @dataclass(frozen=True)
@@ -273,17 +269,6 @@ def _float_attr(element: ET.Element, key: str, where: str) -> float:
 # URDF -> object
 
 
-def is_convex_mesh(mesh: trimesh.Trimesh, tolerance: float = CONVEX_VOLUME_TOLERANCE) -> bool:
-    """Whether a (repaired) mesh is watertight with volume within ``tolerance`` of its hull's."""
-    if not mesh.is_watertight:
-        return False
-    try:
-        hull_volume = float(mesh.convex_hull.volume)
-    except Exception:  # qhull on flat or degenerate input
-        return False
-    return hull_volume > 0.0 and abs(float(mesh.volume)) >= (1.0 - tolerance) * hull_volume
-
-
 def load_urdf_object_asset(
     path: str | Path, config: ObjectLoadConfig = ObjectLoadConfig(), name: str | None = None
 ) -> ObjectAsset:
@@ -340,7 +325,7 @@ def load_urdf_object_asset(
         what = f"collision mesh {str(geom.mesh_path or geom.kind)!r} of URDF file {source!r}"
         if len(mesh.faces) == 0:
             raise MeshLoadError(f"{what} has only degenerate faces")
-        hulls += _collision_hulls(mesh, what, decompose)
+        hulls += collision_pieces(mesh, what, decompose)
 
     if urdf.rgba is not None:
         color = urdf.rgba
@@ -359,36 +344,6 @@ def load_urdf_object_asset(
         source=source,
         friction=1.0 if urdf.friction is None else float(urdf.friction),
     )
-
-
-def _collision_hulls(mesh: trimesh.Trimesh, what: str, decompose: dict) -> list[np.ndarray]:
-    """Convex pieces of one repaired collision mesh (object frame).
-
-    Each edge-connected body that is convex (:func:`is_convex_mesh`) is one piece, as it is: a
-    convex collision mesh is one hull, and a union of convex pieces (V-HACD output, as in the
-    clutter sets: up to ~80 pieces for a cup) keeps all its pieces. Flat bodies (a stray triangle)
-    are dropped. The remaining bodies are decomposed together by
-    :func:`~zerograsp_env.convex_decomposition.convex_decomposition` (CoACD, cached).
-    """
-    bodies = [mesh] if is_convex_mesh(mesh) else mesh.split(only_watertight=False, repair=False)
-    pieces: list[np.ndarray] = []
-    rest: list[trimesh.Trimesh] = []
-    for body in bodies:
-        if is_convex_mesh(body):
-            hull = _clean_hull(body.vertices, min_volume=0.0)
-            if hull is not None:
-                pieces.append(hull)
-        elif _clean_hull(body.vertices, min_volume=0.0) is not None:
-            rest.append(body)
-    if rest:
-        _log.info("%s: %d of %d bodies are not convex; decomposing them", what, len(rest), len(bodies))
-        try:
-            pieces += convex_decomposition(trimesh.util.concatenate(rest), **decompose)
-        except ValueError as exc:
-            raise MeshLoadError(f"{what}: {exc}") from exc
-    if not pieces:
-        raise MeshLoadError(f"{what} is flat or degenerate")
-    return pieces
 
 
 def _geometry_mesh(geom: UrdfGeometry, source: str) -> tuple[trimesh.Trimesh, np.ndarray | None]:
