@@ -141,7 +141,6 @@ class ObjectTrials:
         pose_index: (G,) int16 rest pose the try started from.
         closed_width_m: (G,) finger opening at the success check [m] (0 where it failed early).
         rest_poses: (P, 4, 4) ``T_world_object`` of the rest poses (table top at z = 0).
-        seconds: Wall time of the labelling [s].
     """
 
     grasps: GraspSet
@@ -150,7 +149,6 @@ class ObjectTrials:
     pose_index: np.ndarray
     closed_width_m: np.ndarray
     rest_poses: np.ndarray
-    seconds: float = 0.0
 
     @property
     def success_fraction(self) -> float:
@@ -261,12 +259,13 @@ def sample_candidates(
 
     Returns:
         ``tcp_m`` (G, 3), ``rotations`` (G, 3, 3), ``opening_m`` (G,), ``point`` (G,) index of
-        the sampled surface point, ``kind`` (G,) int8 (:data:`KINDS`), ``sampled`` (how many
+        the sampled surface point, ``kind`` (G,) int8 (:data:`KINDS`), their
+        :func:`grasp_features` ``quality``, ``min_friction`` and ``entry_m``, ``sampled`` (how many
         were drawn in all).
     """
     pts, nrm = np.asarray(points_world_m, float), _unit(np.asarray(normals_world, float))
     usable = np.nonzero(nrm[:, 2] > -0.5)[0]  # not the underside, which rests on the table
-    out = {k: [] for k in ("tcp_m", "rotations", "opening_m", "point", "kind")}
+    out = {k: [] for k in ("tcp_m", "rotations", "opening_m", "point", "kind", "quality", "min_friction", "entry_m")}
     n_have, drawn = 0, 0
     n_anti_target = int(round(count * config.antipodal_fraction))
     n_anti = 0
@@ -312,6 +311,8 @@ def sample_candidates(
             out["opening_m"].append(opening[i])
             out["point"].append(idx[i])
             out["kind"].append(0 if anti[i] else 1)
+            for key in ("quality", "min_friction", "entry_m"):
+                out[key].append(feats[key][i])
             n_have += 1
             n_anti += int(anti[i])
     return {
@@ -320,6 +321,9 @@ def sample_candidates(
         "opening_m": np.array(out["opening_m"], dtype=float),
         "point": np.array(out["point"], dtype=np.int64),
         "kind": np.array(out["kind"], dtype=np.int8),
+        "quality": np.array(out["quality"], dtype=float),
+        "min_friction": np.array(out["min_friction"], dtype=float),
+        "entry_m": np.array(out["entry_m"], dtype=float).reshape(-1, 3),
         "sampled": drawn,
     }
 
@@ -345,16 +349,13 @@ def execute_object_trials(
     Returns:
         The tries, in the object frame.
     """
-    import time
-
-    t0 = time.perf_counter()
     points = np.asarray(points_m, dtype=float)
     normals = _unit(np.asarray(normals, dtype=float))
     tree = cKDTree(points)
     sim = FloatingHandSimulation([asset], layout)
     executor = FloatingHandExecutor(config.hand)
     states = rest_poses(sim, config.rest_poses, rng, config)
-    rows = {k: [] for k in ("centers", "rotations", "widths", "depths", "quality", "min_friction", "point", "ok",
+    rows = {k: [] for k in ("centers", "rotations", "widths", "depths", "quality", "min_friction", "point",
                             "outcome", "kind", "pose", "closed")}
     poses = []
     for k, state in enumerate(states):
@@ -367,9 +368,8 @@ def execute_object_trials(
         cand = sample_candidates(mesh_world, pw, nw, config.candidates_per_pose, rng, config)
         if len(cand["tcp_m"]) == 0:
             continue
-        feats = grasp_features(mesh_world, cand["tcp_m"], cand["rotations"], config.friction_coefficients)
         x = cand["rotations"][:, :, 0]
-        entry = feats["entry_m"]
+        entry = cand["entry_m"]
         # the grasp point t: the approach line's entry into the surface if it lies within the
         # fingers' reach of the TCP, else the sampled point moved onto the TCP's approach line
         reach = np.sum((cand["tcp_m"] - np.nan_to_num(entry)) * x, axis=1)
@@ -395,16 +395,15 @@ def execute_object_trials(
         rows["rotations"].append(R_obj)
         rows["widths"].append(cand["opening_m"] - _WIDTH_MARGIN_M)
         rows["depths"].append(depth)
-        rows["quality"].append(feats["quality"])
-        rows["min_friction"].append(feats["min_friction"])
+        rows["quality"].append(cand["quality"])
+        rows["min_friction"].append(cand["min_friction"])
         rows["point"].append(tree.query(t_obj)[1])
         rows["kind"].append(cand["kind"])
         rows["pose"].append(np.full(len(depth), k, dtype=np.int16))
     if not rows["centers"]:
         grasps = GraspSet.empty()
         empty_i8 = np.zeros(0, np.int8)
-        return ObjectTrials(grasps, empty_i8, empty_i8.copy(), np.zeros(0, np.int16), np.zeros(0),
-                            np.stack(poses), time.perf_counter() - t0)
+        return ObjectTrials(grasps, empty_i8, empty_i8.copy(), np.zeros(0, np.int16), np.zeros(0), np.stack(poses))
     outcome = np.array(rows["outcome"], dtype=np.int8)
     grasps = GraspSet(
         np.concatenate(rows["centers"]), np.concatenate(rows["rotations"]), np.concatenate(rows["widths"]),
@@ -412,4 +411,4 @@ def execute_object_trials(
         np.concatenate(rows["point"]).astype(np.int64), (outcome == 0).astype(np.int8),
     )
     return ObjectTrials(grasps, outcome, np.concatenate(rows["kind"]), np.concatenate(rows["pose"]),
-                        np.array(rows["closed"], dtype=float), np.stack(poses), time.perf_counter() - t0)
+                        np.array(rows["closed"], dtype=float), np.stack(poses))

@@ -43,7 +43,7 @@ from .comparison_report import (
     table_rows,
     write_report,
 )
-from .evaluate import EvalConfig, check_run_fields, derive_config, evaluate
+from .evaluate import EvalConfig, check_run_fields, derive_config, evaluate, run_settings
 from .objects import OBJECT_SCALES, check_objects, resolve_objects
 from .output import write_json
 
@@ -141,10 +141,9 @@ def eval_config(cfg: CompareConfig, policy: str, object_dir: str | None, object_
 
 
 def _run_key(eval_cfg: EvalConfig, objects: dict) -> dict:
-    """What a per-policy result depends on (JSON-normalised, so a loaded file compares equal);
-    not ``workers``, which does not change results."""
-    settings = {k: v for k, v in dataclasses.asdict(eval_cfg).items() if k != "workers"}
-    return json.loads(json.dumps({"format": _FORMAT, "eval": settings, "objects": objects}))
+    """What a per-policy result depends on (JSON-normalised, so a loaded file compares equal):
+    :func:`~zerograsp_env.evaluation.evaluate.run_settings` and the objects."""
+    return json.loads(json.dumps({"format": _FORMAT, "eval": run_settings(eval_cfg), "objects": objects}))
 
 
 def _reuse_or_compute(path: Path, key_field: str, key, value_field: str, force: bool, compute) -> tuple[object, bool]:

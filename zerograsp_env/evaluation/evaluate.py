@@ -318,10 +318,15 @@ def evaluate(cfg: EvalConfig, workers: int | None = None, record: str | None = N
     return summary
 
 
+def run_settings(cfg: EvalConfig) -> dict:
+    """Everything that decides a run's results, JSON-normalised (``workers`` does not: a loaded
+    file compares equal)."""
+    return json.loads(json.dumps({k: v for k, v in dataclasses.asdict(cfg).items() if k != "workers"}))
+
+
 def _run_key(cfg: EvalConfig) -> str:
-    """Hash of everything that decides a run's results (``workers`` does not)."""
-    fields = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "workers"}
-    return hashlib.sha256(json.dumps(fields, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    """Short hash of :func:`run_settings` (the checkpoint lines of a run carry it)."""
+    return hashlib.sha256(json.dumps(run_settings(cfg), sort_keys=True).encode()).hexdigest()[:16]
 
 
 def _read_checkpoint(path: str | Path | None, key: str) -> list[tuple[int, dict]]:

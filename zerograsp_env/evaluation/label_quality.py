@@ -24,6 +24,7 @@ outcomes, and for negatives the success rate per stored failure (collision, empt
 
 from __future__ import annotations
 
+import functools
 import json
 from collections import Counter, defaultdict
 from dataclasses import dataclass
@@ -141,6 +142,7 @@ def measure_label_quality(data: str | Path, split: str = "val", grasps: int = 10
 
     index = SceneIndex(data, split)  # checks the folder and the split (clear errors)
     objects = ObjectSet(object_set_config(index.config))
+    asset_of = functools.lru_cache(maxsize=None)(objects.asset)  # each object loaded once
     out: dict = {"data": str(data), "split": split, "scenes": len(index), "seed": seed}
     for robot in robots:
         rng = np.random.default_rng([seed, ROBOTS.index(robot)])
@@ -170,7 +172,7 @@ def measure_label_quality(data: str | Path, split: str = "val", grasps: int = 10
                 rec = index.object_record(scene["object_ids"][k])
                 tries = grasp_set_from_record(rec).subset([g]).transformed(scene["poses"][k])
                 grasp = Grasp.from_action(actions_from_graspnet_array(tries.to_graspnet_rows(object_id=k))[0])
-                assets = [objects.asset(i) for i in scene["object_ids"]]
+                assets = [asset_of(i) for i in scene["object_ids"]]
                 try:
                     outcome, ok = executor.run(assets, scene, k, grasp)
                 except PhysicsError:
