@@ -54,6 +54,35 @@ def private_cache(tmp_path_factory):
         yield
 
 
+def _run_and_kill(argv, ready, env=None, timeout_s=300.0, poll_s=0.02):
+    """Start ``argv``, wait until ``ready()`` holds, then SIGKILL it (no clean-up can run).
+
+    Fails if the process ends (or ``timeout_s`` passes) before it could be killed."""
+    import signal
+    import subprocess
+    import time
+
+    proc = subprocess.Popen(argv, env=dict(os.environ) if env is None else env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)
+    deadline = time.time() + timeout_s
+    try:
+        while time.time() < deadline and proc.poll() is None and not ready():
+            time.sleep(poll_s)
+        assert proc.poll() is None, f"{argv[:3]} ended before it could be killed: {proc.stderr.read()!r}"
+        assert ready(), f"{argv[:3]} was not ready to be killed within {timeout_s} s"
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.kill()
+        proc.wait(30)
+
+
+@pytest.fixture(scope="session")
+def run_and_kill():
+    """``run_and_kill(argv, ready, env=None)``: run a command and SIGKILL it once ``ready()``
+    (the fault tests of generation, evaluation and training)."""
+    return _run_and_kill
+
+
 @pytest.fixture()
 def rng():
     return np.random.default_rng(0)

@@ -3,11 +3,8 @@ writes the JSON an uninterrupted run writes."""
 
 import json
 import os
-import signal
-import subprocess
 import sys
 import textwrap
-import time
 
 from zerograsp_env.evaluation.evaluate import main
 
@@ -40,7 +37,7 @@ def _without_timings(path):
     return {k: v for k, v in json.loads(path.read_text()).items() if k not in TIMINGS}
 
 
-def test_a_killed_evaluation_resumes_to_the_uninterrupted_json(tmp_path, monkeypatch):
+def test_a_killed_evaluation_resumes_to_the_uninterrupted_json(tmp_path, monkeypatch, run_and_kill):
     (tmp_path / "nothing_policy_for_resume.py").write_text(textwrap.dedent(POLICY))
     monkeypatch.syspath_prepend(str(tmp_path))
     full, killed = tmp_path / "full.json", tmp_path / "killed.json"
@@ -48,19 +45,9 @@ def test_a_killed_evaluation_resumes_to_the_uninterrupted_json(tmp_path, monkeyp
     assert not (tmp_path / "full.json.partial.jsonl").exists()  # removed once the JSON is written
 
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tmp_path), *sys.path]))
-    proc = subprocess.Popen([sys.executable, "-m", "zerograsp_env.evaluation.evaluate", *_args(killed)],
-                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     partial = tmp_path / "killed.json.partial.jsonl"
-    deadline = time.time() + 300
-    try:
-        while time.time() < deadline and proc.poll() is None:
-            if partial.is_file() and partial.read_text().count("\n") >= 1:
-                break
-            time.sleep(0.02)
-        assert proc.poll() is None, f"the run ended before it could be killed: {proc.stderr.read()!r}"
-        proc.send_signal(signal.SIGKILL)
-    finally:
-        proc.wait(30)
+    run_and_kill([sys.executable, "-m", "zerograsp_env.evaluation.evaluate", *_args(killed)],
+                 lambda: partial.is_file() and partial.read_text().count("\n") >= 1, env=env)
     assert not killed.exists()  # no result file from the killed run
     lines = partial.read_text().splitlines()
     assert 1 <= len(lines) < 3

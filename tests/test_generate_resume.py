@@ -1,13 +1,9 @@
 """A generation killed mid-run (SIGKILL of the process) resumes to the same shards."""
 
 import json
-import os
 import pickle
 import shutil
-import signal
-import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -23,23 +19,17 @@ generate(sys.argv[1], 4, "train", config, workers=1, backend="local", progress=F
 """
 
 
-def test_a_killed_generation_resumes_to_identical_shards(tiny_dataset, tiny_data_config, tmp_path):
+def test_a_killed_generation_resumes_to_identical_shards(tiny_dataset, tiny_data_config, tmp_path, run_and_kill):
     root, _ = tiny_dataset
     out = tmp_path / "killed"
     shutil.copytree(root / "objects", out / "objects")  # only the scene phase runs (fast)
-    proc = subprocess.Popen([sys.executable, "-c", _SCRIPT, str(out), pickle.dumps(tiny_data_config).hex()],
-                            env=dict(os.environ), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     manifest = out / "manifest.json"
-    deadline = time.time() + 300
-    try:
-        while time.time() < deadline and proc.poll() is None:
-            if manifest.is_file() and "shard_00000.npz" in json.loads(manifest.read_text()).get("shards", {}).get("train", {}):
-                break
-            time.sleep(0.02)
-        assert proc.poll() is None, f"the generation ended before it could be killed: {proc.stderr.read()!r}"
-        proc.send_signal(signal.SIGKILL)
-    finally:
-        proc.wait(30)
+
+    def first_shard_recorded():
+        return manifest.is_file() and "shard_00000.npz" in json.loads(manifest.read_text()).get("shards", {}).get(
+            "train", {})
+
+    run_and_kill([sys.executable, "-c", _SCRIPT, str(out), pickle.dumps(tiny_data_config).hex()], first_shard_recorded)
     done = json.loads(manifest.read_text())["shards"]["train"]
     assert list(done) == ["shard_00000.npz"]  # killed while shard 1 was being made
     stats = generate(out, 4, "train", tiny_data_config, workers=1, backend="local", progress=False)

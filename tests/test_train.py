@@ -86,33 +86,18 @@ def test_reconstruction_evaluation_reports_both_methods(run):
     assert set(res["per_family"]) <= {"box", "can", "bottle", "composite"}
 
 
-def test_a_training_killed_mid_run_resumes_from_its_last_checkpoint(tiny_dataset, tmp_path):
+def test_a_training_killed_mid_run_resumes_from_its_last_checkpoint(tiny_dataset, tmp_path, run_and_kill):
     """SIGKILL (no clean-up runs) after a few steps with a checkpoint every step; --resume goes on
     from the checkpoint's step and the log has every step once."""
-    import os
-    import signal
-    import subprocess
     import sys
-    import time
 
     root, _ = tiny_dataset
     out = tmp_path / "killed"
     argv = [sys.executable, "-m", "policy.train", "--data", str(root), "--config", "tiny", "--out", str(out),
             "--steps", "40", "--batch-scenes", "1", "--val-every", "1000", "--val-scenes", "1", "--log-every", "1",
-            "--num-workers", "0", "--warmup-steps", "1", "--checkpoint-minutes", "0", "--threads", "1"]
-    proc = subprocess.Popen(argv + ["--quiet"], env=dict(os.environ), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE)
+            "--num-workers", "0", "--warmup-steps", "1", "--checkpoint-minutes", "0", "--threads", "1", "--quiet"]
     log = out / "log.jsonl"
-    deadline = time.time() + 300
-    try:
-        while time.time() < deadline and proc.poll() is None:
-            if log.is_file() and log.read_text().count('"train"') >= 3:
-                break
-            time.sleep(0.05)
-        assert proc.poll() is None, f"training ended before it could be killed: {proc.stderr.read()!r}"
-        proc.send_signal(signal.SIGKILL)
-    finally:
-        proc.wait(30)
+    run_and_kill(argv, lambda: log.is_file() and log.read_text().count('"train"') >= 3)
     saved = torch.load(out / "checkpoint.pt", weights_only=False)["step"]
     assert 1 <= saved < 40
     res = train(str(root), "tiny", str(out), TrainConfig(**{**FAST.__dict__, "steps": saved + 2}), resume=True,
