@@ -48,16 +48,21 @@ origin at the TCP = centre between the finger pads):
 Deterministic given (obs, seed) and the episode's earlier attempts: the sampling RNG is seeded
 from the seed and a hash of the depth map and segmentation. Every returned grasp is
 remembered for the repeat penalty; ``reset`` forgets them.
+
+``rank_grasps(obs)`` returns the candidates that pass the collision checks of step 6 (before
+IK), best first, as world-frame GraspNet rows whose column 16 is the object's segmentation
+label (what ``zerograsp-grasp-ap`` and ``zerograsp-ranking`` evaluate); it remembers nothing.
 """
 
 from __future__ import annotations
 
 import time
 import zlib
+from dataclasses import dataclass
 
 import numpy as np
 
-from zerograsp_env.grasp import Grasp
+from zerograsp_env.grasp import Grasp, graspnet_array_from_grasps
 from zerograsp_env.hand import HandGeometry, check_grasps
 from zerograsp_env.policies import PolicyOutput, fallback_grasp
 from zerograsp_env.reachability import ReachabilityChecker
@@ -71,6 +76,22 @@ from .perception import DepthView, depth_view, free_space_state, voxel_downsampl
 __all__ = ["GeometricConfig", "GeometricPolicy"]
 
 _HAND = HandGeometry()
+
+
+@dataclass
+class _Ranking:
+    """What :meth:`GeometricPolicy._rank` found: the collision-free candidates and the rest
+    :meth:`GeometricPolicy.act` reports (``t0``: perf_counter at the start [s])."""
+
+    t0: float
+    survivors: list[tuple[Grasp, int]]
+    obstacles: np.ndarray
+    rejected: dict[str, list[Grasp]]
+    counts: dict
+    timings: dict[str, float]
+    object_labels: list[int]
+    seg: np.ndarray
+    qpos: np.ndarray
 
 
 class GeometricPolicy:
@@ -114,6 +135,67 @@ class GeometricPolicy:
         Raises:
             ValueError: Arrays of the wrong shape (the message gives expected vs found).
         """
+        cfg = self.config
+        ranked = self._rank(obs)
+        survivors, obstacles, rejected, counts, timings = (
+            ranked.survivors, ranked.obstacles, ranked.rejected, ranked.counts, ranked.timings)
+
+        # ---- IK, best first
+        t3 = time.perf_counter()
+        index, chosen, unreachable = self._reach.first_reachable(
+            [g for g, _ in survivors], ranked.qpos[:7], cfg.max_ik_checks, cfg.max_line_checks,
+            twin_free=lambda g: self._hand_free(g, obstacles), robot=obs.get("robot", "panda"))
+        chosen_label = None if index is None else survivors[index][1]
+        rejected["ik_unreachable"] += unreachable[: cfg.num_rejected_out]
+        if unreachable:
+            counts["ik_unreachable"] = len(unreachable)
+        timings["ik_s"] = time.perf_counter() - t3
+
+        fallback = chosen is None
+        if fallback:
+            chosen = fallback_grasp(obs, ranked.seg)
+        if chosen is not None:
+            self._memory.remember(chosen)
+        timings["total_s"] = time.perf_counter() - ranked.t0
+        return PolicyOutput(
+            grasp=chosen,
+            candidates=[g for g, _ in survivors[: cfg.num_candidates_out]],
+            rejected=[(g, r) for r, gs in rejected.items() for g in gs],
+            points_world_m=obstacles,
+            debug={
+                "timings": timings,
+                "counts": counts,
+                "target_label": chosen_label,
+                "object_labels": ranked.object_labels,
+                "fallback": fallback,
+                "attempts_remembered": len(self._memory) - (chosen is not None),
+            },
+        )
+
+    def rank_grasps(self, obs: dict) -> np.ndarray:
+        """The collision-free candidates of :meth:`act` as GraspNet rows, best first, without
+        the reachability (IK) stage and without remembering anything.
+
+        Args:
+            obs: The observation dict, as for :meth:`act` (``robot_qpos`` is checked, not used).
+
+        Returns:
+            (G, 17) float64 rows in the world frame, by decreasing score: col 0 score (in
+            [0, ~1], repeats of this episode's earlier :meth:`act` choices penalised), 1 width
+            [m], 2 height 0.02 m, 3 depth 0.02 m, 4:13 gripper rotation in the world (row-major;
+            columns approach, closing, normal), 13:16 grasp point ``t`` [m] (the TCP is
+            ``t + (depth - PAD_HALF_LENGTH_M) * approach``), col 16 the segmentation label of
+            the object the grasp is on. (0, 17) when there is none.
+
+        Raises:
+            ValueError: Arrays of the wrong shape (as :meth:`act`).
+        """
+        survivors = self._rank(obs).survivors
+        return graspnet_array_from_grasps([g for g, _ in survivors], object_ids=[lab for _, lab in survivors])
+
+    def _rank(self, obs: dict) -> _Ranking:
+        """Steps 1-6 of the module docstring up to (not including) IK: the collision-free
+        candidates [(Grasp, label)], best first, with what :meth:`act` reports about them."""
         cfg = self.config
         t0 = time.perf_counter()
         timings: dict[str, float] = {}
@@ -169,38 +251,7 @@ class GeometricPolicy:
         t2 = time.perf_counter()
         survivors = self._collision_filter(pool, obstacles, view, rejected, counts)
         timings["collision_s"] = time.perf_counter() - t2
-
-        # ---- IK, best first
-        t3 = time.perf_counter()
-        index, chosen, unreachable = self._reach.first_reachable(
-            [g for g, _ in survivors], qpos[:7], cfg.max_ik_checks, cfg.max_line_checks,
-            twin_free=lambda g: self._hand_free(g, obstacles), robot=obs.get("robot", "panda"))
-        chosen_label = None if index is None else survivors[index][1]
-        rejected["ik_unreachable"] += unreachable[: cfg.num_rejected_out]
-        if unreachable:
-            counts["ik_unreachable"] = len(unreachable)
-        timings["ik_s"] = time.perf_counter() - t3
-
-        fallback = chosen is None
-        if fallback:
-            chosen = fallback_grasp(obs, seg)
-        if chosen is not None:
-            self._memory.remember(chosen)
-        timings["total_s"] = time.perf_counter() - t0
-        return PolicyOutput(
-            grasp=chosen,
-            candidates=[g for g, _ in survivors[: cfg.num_candidates_out]],
-            rejected=[(g, r) for r, gs in rejected.items() for g in gs],
-            points_world_m=obstacles,
-            debug={
-                "timings": timings,
-                "counts": counts,
-                "target_label": chosen_label,
-                "object_labels": [o[0] for o in objects],
-                "fallback": fallback,
-                "attempts_remembered": len(self._memory) - (chosen is not None),
-            },
-        )
+        return _Ranking(t0, survivors, obstacles, rejected, counts, timings, [o[0] for o in objects], seg, qpos)
 
     # -------------------------------------------------------------- candidates
     def _object_candidates(self, lab, pts, nrm, view: DepthView, rng, rejected, counts) -> dict | None:

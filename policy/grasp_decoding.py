@@ -1,14 +1,16 @@
 """Decode the network's per-voxel grasp predictions into grasp candidates (world frame).
 
 The network (:meth:`policy.model.ZeroGraspNet.predict`) gives, per reconstructed surface point
-``p`` of an object (camera frame), one grasp: approach ``x``, closing ``y`` (in the labels
-``y = -n_p``, into the object at the contact ``p``; decoded by default as the negated predicted
-normal, the closing head being a sign-free blend of nearby labels), contact span ``w``, GraspNet depth ``d`` and
-``score = graspness x quality``. Following the dataset's labels (``policy.data.object_labels``)
-the other contact is ``p + w y`` and the TCP (centre between the pads) goes to the contact
-centre ``p + (w / 2) y``, so both contacts lie on the pads.
+``p`` of an object (camera frame), one grasp from its heads: approach ``x``, closing ``y``
+(orthogonal to ``x``, sign-free), width ``w``, GraspNet depth ``d`` and
+``score = graspness x quality``. As in the dataset's labels (:mod:`policy.data.executed_labels`)
+``p`` is the GraspNet grasp point ``t`` where the approach line enters the surface, the TCP
+(centre between the pads) lies ``d - pad_half`` beyond it along ``x``, and ``w`` is the grasp
+width (the executor opens ``open_margin_m`` wider):
 
-A decoded grasp keeps ``d``, so it also has an exact GraspNet row: ``t = TCP - (d - pad_half) x``.
+    TCP = p + (d - PAD_HALF_LENGTH_M) x,     R = [x, y, x × y]
+
+Nothing is overridden here; the policy's refinement and checks come after.
 """
 
 from __future__ import annotations
@@ -95,29 +97,20 @@ def decode_grasps(
     object_index: int,
     max_grasps: int = 64,
     min_score: float = 0.0,
-    use_normal_closing: bool = True,
-    extra_approaches_deg: tuple[float, ...] = (),
 ) -> GraspCandidates:
     """The ``max_grasps`` best-scoring grasps of one object's prediction, in the world frame.
 
     Args:
         prediction: One object's dict from :meth:`ZeroGraspNet.predict` (camera frame):
-            ``points_m`` (M, 3), ``normals`` (M, 3), ``approach`` (M, 3), ``closing`` (M, 3), ``width_m``,
+            ``points_m`` (M, 3), ``approach`` (M, 3), ``closing`` (M, 3), ``width_m``,
             ``depth_m``, ``score`` (M,).
         cam_to_world: (4, 4) camera-to-world transform (OpenCV camera axes).
         object_index: Written to ``object_index`` of every candidate.
         max_grasps: Keep at most this many, best score first.
         min_score: Drop grasps scoring below this.
-        use_normal_closing: Close along the negated predicted surface normal (trained on every
-            surface voxel, sharper than the closing head, which regresses a blend of the
-            sampled grasps near a point); the approach is made orthogonal to it.
-        extra_approaches_deg: Per decoded point, also these approaches: the most downward
-            direction orthogonal to the closing direction turned by each angle [deg] about it
-            (the labels cover the full circle of approaches about the closing axis, so the
-            approach head regresses a blend); each copy keeps the point's score.
 
     Returns:
-        ``max_grasps x (1 + len(extra_approaches_deg))`` candidates at most.
+        At most ``max_grasps`` candidates, best score first.
     """
     T = np.asarray(cam_to_world, dtype=float)
     if T.shape != (4, 4):
@@ -127,48 +120,19 @@ def decode_grasps(
     order = order[score[order] >= min_score][:max_grasps]
     p = np.asarray(prediction["points_m"], dtype=float)[order]
     x = np.asarray(prediction["approach"], dtype=float)[order]
-    n = np.asarray(prediction["normals"], dtype=float)[order]
-    if use_normal_closing:
-        y = -n  # the labels' closing direction: into the object at the contact p
-    else:
-        y = np.asarray(prediction["closing"], dtype=float)[order]
-        # the closing loss is sign-free: point y into the object, against the outward normal at p
-        y *= np.where((y * n).sum(1) > 0.0, -1.0, 1.0)[:, None]
+    x /= np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-9)
+    y = np.asarray(prediction["closing"], dtype=float)[order]
+    y = y - (y * x).sum(1, keepdims=True) * x  # orthogonal to the approach (the network's already is)
     y /= np.maximum(np.linalg.norm(y, axis=1, keepdims=True), 1e-9)
-    # the most downward approach orthogonal to y (world -z in the camera frame; any normal to y
-    # when y is vertical)
-    down = T[:3, :3].T @ np.array([0.0, 0.0, -1.0])
-    a = down[None] - (y @ down)[:, None] * y
-    flat = np.linalg.norm(a, axis=1) < 1e-6
-    if flat.any():
-        alt = np.where(np.abs(y[flat, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
-        a[flat] = alt - (alt * y[flat]).sum(1, keepdims=True) * y[flat]
-    a /= np.linalg.norm(a, axis=1, keepdims=True)
-    x = x - (x * y).sum(1, keepdims=True) * y  # approach orthogonal to the closing direction
-    degenerate = np.linalg.norm(x, axis=1) < 1e-3  # predicted approach along the closing line
-    x[degenerate] = a[degenerate]
-    x /= np.linalg.norm(x, axis=1, keepdims=True)
     w = np.asarray(prediction["width_m"], dtype=float)[order]
     d = np.asarray(prediction["depth_m"], dtype=float)[order]
-    s = score[order]
-    approaches = [x]
-    if extra_approaches_deg:
-        # the downward approach turned about y: top-down-ish grasps suit a table-mounted arm
-        b = np.cross(y, a)
-        for deg in extra_approaches_deg:
-            t = np.radians(deg)
-            approaches.append(np.cos(t) * a + np.sin(t) * b)
-    n_var = len(approaches)
-    x = np.concatenate(approaches)
-    y, p, w, d, s = (np.concatenate([v] * n_var) for v in (y, p, w, d, s))
-    tcp_cam = p + 0.5 * w[:, None] * y
+    tcp_cam = p + (d - PAD_HALF_LENGTH_M)[:, None] * x
     R_cam = np.stack([x, y, np.cross(x, y)], axis=2)
-    Rw = T[:3, :3]
     return GraspCandidates(
         positions_m=transform_points(tcp_cam, T),
-        rotations=np.einsum("ij,gjk->gik", Rw, R_cam),
+        rotations=np.einsum("ij,gjk->gik", T[:3, :3], R_cam),
         widths_m=w,
         depths_m=d,
-        scores=s,
-        object_index=np.full(len(s), int(object_index), dtype=np.int64),
+        scores=score[order],
+        object_index=np.full(len(order), int(object_index), dtype=np.int64),
     )

@@ -29,7 +29,8 @@ from zerograsp_env.cache import atomic_write_bytes
 from zerograsp_env.cli import add_config_arguments, command, config_from_args, config_parser
 from zerograsp_env.errors import ZeroGraspError
 
-__all__ = ["TrainCommand", "TrainConfig", "build_parser", "train", "validate", "main"]
+__all__ = ["BatchBuilder", "TrainCommand", "TrainConfig", "build_parser", "prior_spread_mm", "profile_training_step",
+           "train", "validate", "main"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,6 +99,45 @@ def _usable(item: dict) -> bool:
     return len(item["objects"]) > 0
 
 
+class BatchBuilder:
+    """``collate_fn`` of the training loader: the usable items of a step as one
+    :class:`~policy.model.OctreeBatch` with targets (None when no item has an object), so that
+    the octrees are built in the loader's worker process while the main process trains."""
+
+    def __init__(self, model_config):
+        self.model_config = model_config
+
+    def __call__(self, items: list[dict]):
+        from policy.model import build_batch
+
+        items = [it for it in items if _usable(it)]
+        return build_batch(items, self.model_config) if items else None
+
+
+@torch.no_grad()
+def prior_spread_mm(model, item: dict, generator: torch.Generator, occluded_m: float = 0.01) -> tuple[float, float]:
+    """How much two shapes sampled from the prior differ, on the occluded and on the visible part.
+
+    For every object of ``item``: two reconstructions with z drawn from the prior; a point of the
+    first is occluded when it lies farther than ``occluded_m`` from every observed point. Returns
+    the mean distance [mm] from the first sample's occluded / visible points to the second
+    sample's points (NaN where there are none). A CVAE whose posterior collapsed onto a prior
+    that ignores z gives ~0 on both; a useful one varies the occluded part more than the visible.
+    """
+    from scipy.spatial import cKDTree
+
+    a, b = (s[0] for s in model.predict_samples([item], 2, generator=generator))
+    occ, vis = [], []
+    for pa, pb, obj in zip(a, b, item["objects"]):
+        if len(pa["points_m"]) == 0 or len(pb["points_m"]) == 0:
+            continue
+        hidden = cKDTree(obj["partial_points"]).query(pa["points_m"])[0] > occluded_m
+        d = cKDTree(pb["points_m"]).query(pa["points_m"])[0] * 1000.0
+        occ.extend(d[hidden])
+        vis.extend(d[~hidden])
+    return (float(np.mean(occ)) if occ else float("nan")), (float(np.mean(vis)) if vis else float("nan"))
+
+
 @torch.no_grad()
 def validate(model, dataset, cfg_model, device, max_items: int, step: int | None = None) -> dict:
     """Mean loss terms and reconstruction metrics over the first ``max_items`` usable samples."""
@@ -106,7 +146,8 @@ def validate(model, dataset, cfg_model, device, max_items: int, step: int | None
 
     model.eval()
     sums: dict[str, float] = {}
-    recon = []
+    recon, spread = [], []
+    gen = torch.Generator().manual_seed(0)
     n = 0
     for i in range(len(dataset)):
         if n >= max_items:
@@ -124,6 +165,8 @@ def validate(model, dataset, cfg_model, device, max_items: int, step: int | None
                 continue
             m = reconstruction_metrics(pred["points_m"], pred["normals"], obj["surface_points"], obj["surface_normals"])
             recon.append((m.chamfer_mm, m.f1, m.normal_consistency))
+        if model.config.use_cvae and n < 4:
+            spread.append(prior_spread_mm(model, item, gen))
         n += 1
     model.train()
     out = {f"val_{k}": v / max(n, 1) for k, v in sums.items()}
@@ -134,6 +177,11 @@ def validate(model, dataset, cfg_model, device, max_items: int, step: int | None
             val_chamfer_mm=float(finite.mean()) if len(finite) else float("nan"),
             val_f1=float(r[:, 1].mean()), val_nc=float(r[:, 2].mean()),
         )
+    if spread:
+        sp = np.array(spread)
+        for col, name in ((0, "val_prior_spread_occluded_mm"), (1, "val_prior_spread_visible_mm")):
+            v = sp[np.isfinite(sp[:, col]), col]
+            out[name] = float(v.mean()) if len(v) else float("nan")
     out["val_items"] = n
     return out
 
@@ -187,8 +235,8 @@ def train(data: str, config_name: str, out: str, cfg: TrainConfig, resume: bool 
     """Train (or resume); returns the final validation metrics and timing."""
     from tqdm import tqdm
 
-    from policy.data.dataset import GraspSceneDataset, collate_scenes
-    from policy.model import ModelConfig, ZeroGraspNet, build_batch, get_config, zerograsp_loss
+    from policy.data.dataset import GraspSceneDataset
+    from policy.model import ModelConfig, ZeroGraspNet, get_config, zerograsp_loss
     from policy.weights import save_weights
 
     out_dir = Path(out)
@@ -220,7 +268,7 @@ def train(data: str, config_name: str, out: str, cfg: TrainConfig, resume: bool 
     val_set = GraspSceneDataset(data, "val", seed=cfg.seed + 1)
     g = torch.Generator().manual_seed(cfg.seed + step)
     loader = torch.utils.data.DataLoader(
-        train_set, batch_size=cfg.batch_scenes, shuffle=True, generator=g, collate_fn=collate_scenes,
+        train_set, batch_size=cfg.batch_scenes, shuffle=True, generator=g, collate_fn=BatchBuilder(model_cfg),
         num_workers=cfg.num_workers, persistent_workers=cfg.num_workers > 0, drop_last=True,
     )
 
@@ -241,13 +289,12 @@ def train(data: str, config_name: str, out: str, cfg: TrainConfig, resume: bool 
     model.train()
     try:
         while step < cfg.steps:
-            for items in loader:
+            for batch in loader:
                 if step >= cfg.steps:
                     break
-                items = [it for it in items if _usable(it)]
-                if not items:
+                if batch is None:
                     continue
-                batch = build_batch(items, model_cfg).to(device)
+                batch = batch.to(device)
                 for group in opt.param_groups:
                     group["lr"] = _lr_at(cfg, step)
                 loss, terms = zerograsp_loss(model(batch), batch, model_cfg, step)
@@ -286,6 +333,63 @@ def train(data: str, config_name: str, out: str, cfg: TrainConfig, resume: bool 
     })
     plot_curves(log_path, out_dir / "curves.png")
     return {"steps": step, "wall_time_s": round(elapsed, 1), "parameters": model.num_parameters(), **val}
+
+
+def profile_training_step(data: str, config_name: str = "zerograsp", steps: int = 8, batch_scenes: int = 2,
+                          seed: int = 0, device: str = "cpu") -> dict:
+    """Median seconds per stage of a training step on ``data``'s train split (no loader worker:
+    every stage runs in this process, in order).
+
+    Stages: ``load`` (the dataset items: shard, object records, masked points), ``build``
+    (per-object input and target octrees, :func:`policy.model.build_batch`), ``encode``
+    (octree encoder, 3D occlusion fields, multi-object encoder), ``decode`` (CVAE and octree
+    decoder along the target octree), ``loss``, ``backward`` and ``optimizer``; ``step`` is their
+    sum. The first step (allocations, lazy initialisation) is left out.
+    """
+    from policy.data.dataset import GraspSceneDataset
+    from policy.model import ZeroGraspNet, build_batch, get_config, zerograsp_loss
+
+    if steps < 2:
+        raise ZeroGraspError(f"steps must be >= 2 (the first is left out), found {steps}")
+    torch.manual_seed(seed)
+    cfg = get_config(config_name)
+    model = ZeroGraspNet(cfg).to(device).train()
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
+    ds = GraspSceneDataset(data, "train", seed=seed)
+    order = np.random.default_rng(seed).permutation(len(ds))
+    times: dict[str, list[float]] = {k: [] for k in ("load", "build", "encode", "decode", "loss", "backward", "optimizer")}
+    objects = []
+    k = 0
+    for _ in range(steps):
+        t0 = time.perf_counter()
+        items = []
+        while len(items) < batch_scenes:
+            item = ds[int(order[k % len(order)])]
+            k += 1
+            if _usable(item):
+                items.append(item)
+        t1 = time.perf_counter()
+        batch = build_batch(items, cfg).to(device)
+        t2 = time.perf_counter()
+        enc = model.encode(batch)
+        t3 = time.perf_counter()
+        pred = model(batch, encoded=enc)
+        t4 = time.perf_counter()
+        loss, _ = zerograsp_loss(pred, batch, cfg, 0)
+        t5 = time.perf_counter()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        t6 = time.perf_counter()
+        opt.step()
+        t7 = time.perf_counter()
+        for name, dt in zip(times, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t7 - t6)):
+            times[name].append(dt)
+        objects.append(batch.num_objects)
+    out = {name: float(np.median(v[1:])) for name, v in times.items()}
+    out["step"] = float(np.median(np.sum([v[1:] for v in times.values()], axis=0)))
+    out.update(objects_per_step=float(np.mean(objects)), threads=torch.get_num_threads(), steps=steps - 1,
+               batch_scenes=batch_scenes, config=config_name)
+    return out
 
 
 @dataclasses.dataclass(frozen=True)

@@ -32,7 +32,7 @@ in; ranked grasps and per-object reconstructions out; nothing else is read):
 This module holds the pipeline and the policy; its parameters are
 :class:`policy.zerograsp_config.ZeroGraspConfig` (re-exported here).
 
-Registered names: ``zerograsp``, ``zerograsp-depth-masks``, ``zerograsp-no-refine``,
+Registered names: ``zerograsp``, ``zerograsp-network-only``, ``zerograsp-depth-masks``, ``zerograsp-no-refine``,
 ``zerograsp-no-collision``, ``zerograsp-depth-collision`` and ``octree-unet`` (the octree U-Net
 baseline weights, without refinement-free shortcuts: the same pipeline).
 """
@@ -224,7 +224,7 @@ class ZeroGraspPolicy:
         # ---- decode
         t2 = time.perf_counter()
         cand = GraspCandidates.concatenate([
-            decode_grasps(p, T, k, cfg.grasps_per_object, cfg.min_score, extra_approaches_deg=cfg.extra_approaches_deg)
+            decode_grasps(p, T, k, cfg.grasps_per_object, cfg.min_score)
             for k, p in enumerate(preds)
         ])
         counts["decoded"] = len(cand)
@@ -240,9 +240,10 @@ class ZeroGraspPolicy:
         if cfg.refine and len(cand):
             ref = refine_grasps(cand.positions_m, cand.rotations, cand.widths_m,
                                 [r["points_world_m"] for r in recons], cand.object_index, cfg.refinement,
-                                object_normals=[r["normals_world"] for r in recons])
+                                object_normals=[r["normals_world"] for r in recons] if cfg.contact_quality else None)
             cand.positions_m, cand.widths_m = ref.positions_m, ref.widths_m
-            cand.scores = cand.scores * np.clip(np.nan_to_num(ref.quality, nan=0.0), 0.0, 1.0)
+            if cfg.contact_quality:
+                cand.scores = cand.scores * np.clip(np.nan_to_num(ref.quality, nan=0.0), 0.0, 1.0)
             for reason in ("empty", "too_wide", "not_antipodal"):
                 reject(ref.reason == reason, reason)
             cand = cand.subset(ref.valid)
@@ -291,7 +292,7 @@ class ZeroGraspPolicy:
 
         # ---- stability over shape samples
         t4 = time.perf_counter()
-        if samples and len(cand) and cfg.collision == "reconstruction":
+        if samples and len(cand) and cfg.collision == "reconstruction" and cfg.stability_weight > 0:
             order = np.argsort(-cand.scores, kind="stable")[: 3 * cfg.max_ranked]
             cand = cand.subset(order)
             ok = np.zeros(len(cand))
@@ -385,6 +386,14 @@ def zerograsp() -> ZeroGraspPolicy:
 def zerograsp_depth_masks() -> ZeroGraspPolicy:
     """ZeroGrasp with its own instance masks from depth (:mod:`policy.instance_segmentation`)."""
     return _variant("zerograsp-depth-masks", masks="depth")
+
+
+def zerograsp_network_only() -> ZeroGraspPolicy:
+    """ZeroGrasp ranked by the network's score alone (graspness x quality): the paper's contact
+    refinement of width and depth and the collision check stay, the hand-made factors (contact
+    quality from normals, back-off penalty, shape-sample stability) are off."""
+    return _variant("zerograsp-network-only", contact_quality=False, backoff_penalty_per_m=0.0, stability_weight=0.0,
+                    num_shape_samples=0)
 
 
 def zerograsp_no_refine() -> ZeroGraspPolicy:

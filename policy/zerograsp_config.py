@@ -32,18 +32,20 @@ class ZeroGraspConfig:
             points only) or ``"none"``.
         num_shape_samples: Extra CVAE shape samples for the stability score (0: off; ignored
             by networks without a CVAE, and unless ``collision="reconstruction"``).
-        stability_weight: ``w`` of the stability factor.
+        stability_weight: ``w`` of the stability factor (a hand-made factor, 0 = off).
         max_points_per_object: Observed points per object fed to the network (subsampled).
         min_object_pixels: Smaller masks are ignored.
         grasps_per_object: Decoded surface points per object, best score first.
-        extra_approaches_deg: Extra approaches per decoded point (see
-            :func:`policy.grasp_decoding.decode_grasps`).
+        contact_quality: Multiply the score by the contacts' force-closure quality from the
+            reconstructed normals and reject grasps below ``refinement.min_quality`` (a
+            hand-made factor beyond the network; off in ``zerograsp-network-only``).
         min_score: Decoded grasps scoring below this are dropped.
         observed_stride: Every n-th observed point joins the reconstruction as obstacle.
         collision_backoffs_m: TCP offsets back along the approach tried, in order, for a
             colliding grasp; the first collision-free one with the object still between the
             pads is kept (table dips, palm on a tall neighbour) [m].
-        backoff_penalty_per_m: Score factor ``1 - penalty * backoff`` (deeper is better).
+        backoff_penalty_per_m: Score factor ``1 - penalty * backoff`` (deeper is better; a
+            hand-made factor, 0 = off).
         depth_voxel_m: Voxel size of the observed obstacle cloud with ``collision="depth"``.
         max_points_in_collision: Obstacle points tolerated inside the hand boxes.
         min_points_between_fingers: Fewer points between the fingers = empty grasp.
@@ -68,8 +70,8 @@ class ZeroGraspConfig:
     stability_weight: float = 0.5
     max_points_per_object: int = 2048
     min_object_pixels: int = 50
-    grasps_per_object: int = 48
-    extra_approaches_deg: tuple[float, ...] = (0.0, 35.0, -35.0)
+    grasps_per_object: int = 64
+    contact_quality: bool = True
     min_score: float = 0.0
     observed_stride: int = 5
     collision_backoffs_m: tuple[float, ...] = (0.0, 0.005, 0.01)

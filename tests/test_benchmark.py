@@ -124,3 +124,77 @@ def test_soak_arguments_are_checked(capsys):
     except SystemExit as exit_:
         rc = exit_.code
     assert rc == 2 and "soak must be >= 0" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------------------------
+# Cold folder: a folder of new meshes, converted cold, then ready warm
+
+
+def _mesh_source(d):
+    """box.obj and can.obj (visual meshes) beside a box_collision.obj and a URDF, which a cold
+    folder must not copy."""
+    import trimesh
+
+    d.mkdir()
+    trimesh.creation.box([0.05, 0.04, 0.03]).export(d / "box.obj")
+    trimesh.creation.box([0.05, 0.04, 0.03]).export(d / "box_collision.obj")
+    trimesh.creation.cylinder(radius=0.02, height=0.07, sections=16).export(d / "can.obj")
+    (d / "box.urdf").write_text("<robot name='box'/>")
+    return d
+
+
+def test_visual_mesh_files_leave_out_collision_files_and_spread_over_the_folder(tmp_path):
+    src = _mesh_source(tmp_path / "src")
+    assert [p.name for p in bench.visual_mesh_files(src, 16)] == ["box.obj", "can.obj"]
+    for i in range(6):
+        (src / f"m{i}_visual.obj").write_bytes((src / "can.obj").read_bytes())
+        (src / f"m{i}_vhacd.obj").write_bytes((src / "can.obj").read_bytes())
+    picked = [p.name for p in bench.visual_mesh_files(src, 4)]
+    assert picked == ["box.obj", "m0_visual.obj", "m2_visual.obj", "m4_visual.obj"]  # every second of 8
+
+
+def test_cold_folder_converts_every_object_then_the_warm_probe_starts_no_process(tmp_path, monkeypatch):
+    import os
+
+    import zerograsp_env.parallel as parallel
+
+    calls = []
+    real = parallel.run_tasks
+
+    def counting(fn, args_list, **kwargs):
+        calls.append([a[0] for a in args_list])
+        return real(fn, args_list, **kwargs)
+
+    monkeypatch.setattr(parallel, "run_tasks", counting)
+    cache_before = os.environ.get("ZEROGRASP_CACHE")
+    lines = []
+    res = bench.cold_folder(_mesh_source(tmp_path / "src"), objects=16, workers=2, first_scene=False,
+                            report=lines.append, progress=False)
+    assert os.environ.get("ZEROGRASP_CACHE") == cache_before  # the temporary cache is given back
+    assert res["objects"] == ["box.obj", "can.obj"]  # neither the collision file nor the URDF
+    assert len(calls) == 1 and sorted(os.path.basename(f) for f in calls[0]) == ["box.obj", "can.obj"]
+    cold = res["cold"]
+    assert res["converted"] == cold["converted"] == 2 and cold["failed"] == 0 and cold["workers"] == 2
+    assert [o["name"] for o in cold["per_object"]] == ["box", "can"]
+    assert set(cold["stages_s"]) == {"load_repair_mass", "one_hull_checks", "coacd", "decomposition_other"}
+    assert cold["startup_s"] > 0.0 and cold["object_s"] > 0.0 and cold["probe_s"] >= 0.0
+    assert sum(cold["stages_s"].values()) == pytest.approx(cold["object_s"], abs=0.01)
+    assert cold["wall_s"] <= res["cold_wall_s"]
+    warm = res["warm"]
+    assert warm["converted"] == 0 and set(warm) >= {"pool_s", "probe_s", "load_s", "total_s"}
+    assert len(calls) == 1  # the warm prepare found everything in the cache: no task, no process
+    assert "first_scene" not in res
+    text = "\n".join(lines)
+    assert "cold prepare, wall time" in text and "CoACD" in text and "warm: pool + probe + load" in text
+
+
+def test_cli_cold_folder_writes_the_figures(tmp_path, capsys):
+    js = tmp_path / "cold.json"
+    src = _mesh_source(tmp_path / "src")
+    assert bench.main(["--cold-folder", str(src), "--cold-objects", "1", "--no-cold-first-scene",
+                       "--json", str(js)]) == 0
+    res = json.loads(js.read_text())
+    assert res["objects"] == ["box.obj"] and res["cold"]["converted"] == 1 and res["cold"]["workers"] == 1
+    assert "cold prepare, wall time" in capsys.readouterr().out
+    assert bench.main(["--cold-folder", str(tmp_path / "nowhere")]) == 2
+    assert "cold_folder" in capsys.readouterr().err

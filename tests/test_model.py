@@ -377,3 +377,89 @@ def test_the_network_imports_after_the_env_has_rendered():
         out, err = proc.communicate(timeout=300)
         assert proc.returncode == 0, (gl, proc.returncode, err[-2000:])  # -11: the segfault
         assert int(out.split()[-1]) > 0, gl
+
+
+# ------------------------------------------------------------------ binned heads, new losses
+def test_inplane_angle_round_trip_and_finger_swap():
+    """closing_from_angle inverts inplane_angle; a closing direction and its negation (the same
+    parallel-jaw grasp) have the same angle in [0, pi); the closing stays orthogonal to the approach."""
+    from policy.model.grasp_bins import closing_from_angle, inplane_angle
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.nn.functional.normalize(torch.randn(500, 3, generator=g, dtype=torch.float64), dim=1)
+    x[0] = torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64)  # along the reference axis: the fallback
+    y = torch.nn.functional.normalize(torch.cross(x, torch.randn(500, 3, generator=g, dtype=torch.float64), dim=1), dim=1)
+    a = inplane_angle(x, y)
+    assert (a >= 0).all() and (a < np.pi).all()
+    torch.testing.assert_close(inplane_angle(x, -y), a, atol=1e-9, rtol=0)
+    back = closing_from_angle(x, a)
+    assert ((back * y).sum(1).abs() > 1 - 1e-9).all()  # the same line (sign-free)
+    assert (back * x).sum(1).abs().max() < 1e-9
+    assert len(set(np.round(a.numpy(), 3))) > 400  # angles spread, not a constant
+
+
+def test_binned_values():
+    from policy.model.grasp_bins import bin_centers, expected_value, value_to_bin
+
+    assert value_to_bin(torch.tensor([0.0, 0.09, 0.1, 0.55, 1.0, 1.7, -0.2]), 10).tolist() == [0, 0, 1, 5, 9, 9, 0]
+    sharp = torch.full((3, 10), -30.0)
+    sharp[torch.arange(3), torch.tensor([0, 4, 9])] = 30.0
+    torch.testing.assert_close(expected_value(sharp), bin_centers(10)[[0, 4, 9]])
+    assert expected_value(torch.zeros(1, 10)).item() == pytest.approx(0.5)
+
+
+def test_graspness_loss_ignores_unknown_voxels_and_does_not_collapse(batch, cfg):
+    """Voxels without evidence (grasp_evidence = 0) do not enter the graspness term; on known
+    voxels the gradient pushes a zero prediction up where the executed graspness is positive
+    (an L1 loss on sparse targets pulls everything to the median 0)."""
+    torch.manual_seed(0)
+    net = ZeroGraspNet(cfg)
+    pred = {k: v.detach() if torch.is_tensor(v) else v for k, v in net(batch).items()}
+    tg = batch.targets
+    idx = batch.octree_gt.nempty_index(cfg.depth)
+    known = tg["grasp_evidence"] > 0
+    unknown_nodes = idx[~known]
+    batch2 = dataclasses.replace(batch, targets={**tg, "grasp_evidence": torch.where(
+        torch.arange(len(known)) % 2 == 0, tg["grasp_evidence"], torch.zeros_like(tg["grasp_evidence"]))})
+    half_unknown = idx[batch2.targets["grasp_evidence"] == 0]
+    logit = torch.zeros_like(pred["graspness_logit"], requires_grad=True)
+    p2 = {**pred, "graspness_logit": logit}
+    _, terms = zerograsp_loss(p2, batch2, cfg)
+    terms["graspness"].backward()
+    assert torch.all(logit.grad[half_unknown] == 0) and len(half_unknown) > len(unknown_nodes)
+    pos = idx[(batch2.targets["grasp_evidence"] > 0) & (tg["graspness"] > 0.5)]
+    assert len(pos) > 0 and torch.all(logit.grad[pos] < 0)  # descent raises them
+
+
+def test_posterior_sees_the_grasp_targets(batch, cfg):
+    """E(z | x, y) changes when only the grasp targets change (same shapes), the prior does not."""
+    torch.manual_seed(0)
+    net = ZeroGraspNet(cfg).eval()
+    with torch.no_grad():
+        enc = net.encode(batch)
+        x = enc["latent"]
+        tg = batch.targets
+        other = {**tg, "graspness": 1.0 - tg["graspness"], "grasp_mask": ~tg["grasp_mask"]}
+        mu1, _ = net.cvae.posterior_dist(x, batch.octree_in, cfg.latent_depth, batch.octree_gt, tg)
+        mu2, _ = net.cvae.posterior_dist(x, batch.octree_in, cfg.latent_depth, batch.octree_gt, other)
+    assert (mu1 - mu2).abs().max() > 1e-4
+
+
+def test_prior_spread_separates_occluded_and_visible_parts():
+    """The training log's CVAE check: two prior samples that differ only away from the observed
+    points give a spread on the occluded part and none on the visible part."""
+    from policy.train import prior_spread_mm
+
+    seen = np.stack([np.linspace(0, 0.05, 50), np.zeros(50), np.zeros(50)], 1)
+    hidden = seen + [0.0, 0.0, 0.05]
+
+    class TwoShapes:
+        config = get_config("tiny")
+
+        def predict_samples(self, items, n, generator=None):
+            a = np.concatenate([seen, hidden])
+            b = np.concatenate([seen, hidden + [0.0, 0.004, 0.0]])  # occluded part moved 4 mm
+            return [[[{"points_m": a}]], [[{"points_m": b}]]]
+
+    occ, vis = prior_spread_mm(TwoShapes(), {"objects": [{"partial_points": seen}]}, torch.Generator())
+    assert occ == pytest.approx(4.0, abs=0.01) and vis == pytest.approx(0.0, abs=1e-9)

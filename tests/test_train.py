@@ -36,7 +36,7 @@ def test_training_writes_checkpoint_log_curves_and_weights(run):
         weighted += kl_weight_at(cfg, row["step"] - 1) * row["kl"]
         assert row["total"] == pytest.approx(weighted, rel=1e-4), row
     assert [r["step"] for r in val_rows] == [2, 4]
-    assert {"val_total", "val_f1", "val_nc"} <= set(val_rows[-1])
+    assert {"val_total", "val_f1", "val_nc", "val_prior_spread_occluded_mm", "val_prior_spread_visible_mm"} <= set(val_rows[-1])
     assert (out / "curves.png").stat().st_size > 1000
     ckpt = torch.load(out / "checkpoint.pt", weights_only=False)
     assert ckpt["step"] == 4 and set(ckpt) >= {"model", "optimizer", "config", "step"}
@@ -115,3 +115,30 @@ def test_resuming_drops_the_log_rows_after_the_checkpoint(tmp_path):
     log.write_text("\n".join(rows) + '\n{"kind": "train", "st')  # the kill cut the last line
     _truncate_log(log, 3)
     assert [json.loads(line)["step"] for line in log.read_text().splitlines()] == [1, 2, 3]
+
+
+def test_training_step_profile_lists_every_stage(tiny_dataset):
+    from policy.train import profile_training_step
+
+    root, _ = tiny_dataset
+    prof = profile_training_step(str(root), "tiny", steps=3, batch_scenes=1)
+    stages = ("load", "build", "encode", "decode", "loss", "backward", "optimizer")
+    assert all(prof[k] > 0 for k in stages) and prof["steps"] == 2
+    assert prof["step"] >= max(prof[k] for k in stages)
+    with pytest.raises(ZeroGraspError, match="steps"):
+        profile_training_step(str(root), "tiny", steps=1)
+
+
+def test_the_loader_builds_the_octrees(tiny_dataset):
+    """BatchBuilder (the loader's collate_fn, run in its worker) gives the batch the loss needs,
+    and None for a step without any object."""
+    from policy.data.dataset import GraspSceneDataset
+    from policy.train import BatchBuilder
+
+    root, _ = tiny_dataset
+    ds = GraspSceneDataset(str(root), "train")
+    items = [ds[i] for i in range(len(ds)) if ds[i]["objects"]][:2]
+    build = BatchBuilder(get_config("tiny"))
+    batch = build(items + [{**items[0], "objects": []}])
+    assert batch.num_objects == sum(len(it["objects"]) for it in items) and batch.targets is not None
+    assert build([{**items[0], "objects": []}]) is None

@@ -23,6 +23,7 @@ from policy.model import get_config
 from policy.zerograsp import ZeroGraspConfig, ZeroGraspPolicy
 from zerograsp_env.errors import ZeroGraspError
 from zerograsp_env.grasp import Grasp, actions_from_graspnet_array
+from zerograsp_env.hand import PAD_HALF_LENGTH_M
 
 W, H, F = 160, 120, 150.0
 K = np.array([[F, 0, W / 2], [0, F, H / 2], [0, 0, 1.0]])
@@ -54,15 +55,22 @@ def _cam(points_world):
     return points_world @ Ti[:3, :3].T + Ti[:3, 3]
 
 
-def _grasp_point(p, approach, closing, width, score):
-    return {"p": np.asarray(p, float), "x": np.asarray(approach, float), "y": np.asarray(closing, float), "w": width, "s": score}
+#: GraspNet depth of every stub grasp [m]: its grasp point p lies (DEPTH - pad_half) before the TCP.
+DEPTH_M = 0.02
+
+
+def _grasp_point(tcp, approach, closing, width, score):
+    """A stub grasp with TCP ``tcp`` (world): the network's point is p = TCP - (d - pad_half) x."""
+    x = np.asarray(approach, float)
+    return {"tcp": np.asarray(tcp, float), "p": np.asarray(tcp, float) - (DEPTH_M - PAD_HALF_LENGTH_M) * x, "x": x,
+            "y": np.asarray(closing, float), "w": width, "s": score}
 
 
 GRASPS = {
-    "good": _grasp_point([0.5, -0.02, 0.03], DOWN, [0, 1, 0], 0.04, 0.90),
-    "coll": _grasp_point([0.48, 0.0, 0.03], DOWN, [1, 0, 0], 0.04, 0.95),
-    "dup": _grasp_point([0.51, -0.02, 0.03], DOWN, [0, 1, 0], 0.04, 0.85),
-    "empty": _grasp_point([0.5, -0.02, 0.20], DOWN, [0, 1, 0], 0.04, 0.50),
+    "good": _grasp_point([0.5, 0.0, 0.03], DOWN, [0, 1, 0], 0.04, 0.90),
+    "coll": _grasp_point([0.5, 0.0, 0.03], DOWN, [1, 0, 0], 0.04, 0.95),
+    "dup": _grasp_point([0.51, 0.0, 0.03], DOWN, [0, 1, 0], 0.04, 0.85),
+    "empty": _grasp_point([0.5, 0.0, 0.20], DOWN, [0, 1, 0], 0.04, 0.50),
 }
 
 
@@ -92,7 +100,7 @@ def _prediction(box, grasps, seed, surface):
     return {
         "points_m": _cam(pts).astype(np.float32), "normals": (normals @ R.T).astype(np.float32),
         "approach": (approach @ R.T).astype(np.float32), "closing": (closing @ R.T).astype(np.float32),
-        "width_m": width.astype(np.float32), "depth_m": np.full(len(pts), 0.02, np.float32),
+        "width_m": width.astype(np.float32), "depth_m": np.full(len(pts), DEPTH_M, np.float32),
         "score": score.astype(np.float32),
     }
 
@@ -126,7 +134,6 @@ def stub_policy(sample_box_surface):
     """``stub_policy(**config_overrides)``: a ZeroGraspPolicy on :class:`StubNet`."""
 
     def make(**overrides):
-        overrides.setdefault("extra_approaches_deg", ())  # only the predicted approaches
         overrides.setdefault("min_score", 0.01)  # only the four stub grasps (the other points score 0)
         return ZeroGraspPolicy(dataclasses.replace(ZeroGraspConfig(), **overrides), model=StubNet(sample_box_surface))
 
@@ -145,8 +152,7 @@ def _which(grasp):
     """Name of the stub grasp nearest to ``grasp`` (TCP distance, closing direction)."""
     def dist(k):
         g = GRASPS[k]
-        tcp = g["p"] + 0.5 * g["w"] * g["y"]
-        return np.linalg.norm(tcp - grasp.position_world_m) + 0.1 * (1 - abs(grasp.closing_world @ g["y"]))
+        return np.linalg.norm(g["tcp"] - grasp.position_world_m) + 0.1 * (1 - abs(grasp.closing_world @ g["y"]))
 
     return min(GRASPS, key=dist)
 
@@ -246,25 +252,42 @@ def test_shipped_weights_drive_the_policy_in_the_env(name):
     env.close()
 
 
-def test_decoding_closes_along_the_normal_and_adds_downward_approaches(sample_box_surface):
+def test_decoding_takes_approach_closing_width_and_depth_from_the_heads(sample_box_surface):
+    """TCP = p + (d - pad_half) x with the predicted approach, closing, width and depth, nothing
+    replaced by the normals; the GraspNet row gives back the same TCP."""
     from policy.grasp_decoding import decode_grasps
 
-    pred = _prediction(BOX_A, [GRASPS["good"]], 0, sample_box_surface)
+    tilted = np.array([0.3, 0.0, -1.0]) / np.linalg.norm([0.3, 0.0, -1.0])
+    g = _grasp_point([0.5, 0.0, 0.03], tilted, [0, 1, 0], 0.035, 0.9)
+    pred = _prediction(BOX_A, [g], 0, sample_box_surface)
     R_cam_world = np.linalg.inv(T_CAM)[:3, :3]
-    pred["approach"][-1] = R_cam_world @ np.array([1.0, 0.0, 0.3]) / np.linalg.norm([1.0, 0.0, 0.3])  # sideways, tilted
-    c = decode_grasps(pred, T_CAM, 0, max_grasps=1, extra_approaches_deg=(0.0, 35.0, -35.0))
-    assert len(c) == 4
-    np.testing.assert_allclose(c.rotations[0, :, 0], [1.0, 0.0, 0.3] / np.linalg.norm([1.0, 0.0, 0.3]), atol=1e-6)
-    np.testing.assert_allclose(c.rotations[:, :, 1], np.tile([0.0, 1.0, 0.0], (4, 1)), atol=1e-6)  # -normal
-    np.testing.assert_allclose(np.einsum("gi,gi->g", c.rotations[:, :, 0], c.rotations[:, :, 1]), 0.0, atol=1e-6)
-    np.testing.assert_allclose(c.rotations[1, :, 0], DOWN, atol=1e-6)  # the most downward approach
-    assert c.rotations[2, :, 0] @ DOWN == pytest.approx(np.cos(np.radians(35)))
-    np.testing.assert_allclose(c.positions_m, np.tile([0.5, 0.0, 0.03], (4, 1)), atol=1e-6)  # contact centre
-    for R in c.rotations:
-        assert np.linalg.det(R) == pytest.approx(1.0)
-    pred["approach"][-1] = R_cam_world @ np.array([0.0, 1.0, 0.0])  # along the closing line: degenerate
-    c = decode_grasps(pred, T_CAM, 0, max_grasps=1)
-    np.testing.assert_allclose(c.rotations[0, :, 0], DOWN, atol=1e-6)  # replaced by the downward approach
+    pred["closing"][-1] = R_cam_world @ np.array([0.2, 1.0, 0.0])  # not orthogonal: made so
+    pred["depth_m"][-1] = 0.03
+    c = decode_grasps(pred, T_CAM, 3, max_grasps=1)
+    assert len(c) == 1 and c.object_index[0] == 3 and c.scores[0] == pytest.approx(0.9)
+    R = c.rotations[0]
+    np.testing.assert_allclose(R[:, 0], tilted, atol=1e-6)
+    assert R[:, 0] @ R[:, 1] == pytest.approx(0.0, abs=1e-6) and np.linalg.det(R) == pytest.approx(1.0)
+    assert R[:, 1] @ np.array([0.2, 1.0, 0.0]) / np.linalg.norm([0.2, 1.0, 0.0]) > 0.95  # the head's closing
+    np.testing.assert_allclose(c.positions_m[0], g["p"] + (0.03 - PAD_HALF_LENGTH_M) * tilted, atol=1e-6)
+    assert c.widths_m[0] == pytest.approx(0.035) and c.depths_m[0] == pytest.approx(0.03)
+    back = actions_from_graspnet_array(c.graspnet_rows())[0]
+    np.testing.assert_allclose(back.position_world_m, c.positions_m[0], atol=1e-6)
+
+
+def test_network_only_ranks_by_the_network_score(stub_policy):
+    """No contact-quality factor, back-off penalty or stability: the ranked scores are the
+    network's graspness x quality of the surviving grasps."""
+    from zerograsp_env.policies import make_policy
+
+    obs = _obs()
+    args = (obs["rgb"], obs["depth"], K, T_CAM, obs["segmentation"])
+    plain = stub_policy(num_shape_samples=0, contact_quality=False, backoff_penalty_per_m=0.0, stability_weight=0.0)
+    pred = plain.predict(*args)
+    assert [_which(g) for g in pred.grasps] == ["good"]
+    assert pred.grasps[0].score == pytest.approx(GRASPS["good"]["s"], abs=1e-6)
+    cfg = make_policy("zerograsp-network-only").config  # the registered variant, shipped weights
+    assert (cfg.contact_quality, cfg.backoff_penalty_per_m, cfg.stability_weight) == (False, 0.0, 0.0)
 
 
 def test_no_collision_ablation_skips_every_collision_test_including_the_shape_samples(stub_policy):
@@ -280,7 +303,7 @@ class _LowGraspNet(StubNet):
     """Box A with one top-down grasp whose fingertips reach 0.25 mm above the table (TCP 9.5 mm)."""
 
     def predict_samples(self, batch, num_samples, generator=None, with_mean=False):
-        low = _grasp_point([0.5, -0.02, 0.0095], DOWN, [0, 1, 0], 0.04, 0.9)
+        low = _grasp_point([0.5, 0.0, 0.0095], DOWN, [0, 1, 0], 0.04, 0.9)
         return [[[_prediction(BOX_A, [low], 0, self.surface), _prediction(BOX_B, [], 1, self.surface)]]]
 
 
@@ -290,7 +313,7 @@ def test_a_grasp_into_the_table_is_backed_off_along_the_approach(sample_box_surf
     obs = _obs()
     args = (obs["rgb"], obs["depth"], K, T_CAM, obs["segmentation"])
     offsets = tuple(0.005 * k for k in range(7))  # 0 .. 3 cm
-    cfg = dataclasses.replace(ZeroGraspConfig(), extra_approaches_deg=(), min_score=0.01, refine=False,
+    cfg = dataclasses.replace(ZeroGraspConfig(), min_score=0.01, refine=False,
                               num_shape_samples=0, collision_backoffs_m=offsets)
     pred = ZeroGraspPolicy(cfg, model=_LowGraspNet(sample_box_surface)).predict(*args)
     assert len(pred.grasps) == 1 and pred.counts["backed_off"] == 1

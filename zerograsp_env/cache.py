@@ -8,12 +8,16 @@ Writes are atomic (temporary file + rename), so parallel workers can share the c
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["cache_dir", "content_hash", "atomic_write_bytes"]
+__all__ = ["CACHE_ENV_VAR", "atomic_write_bytes", "cache_dir", "cache_root", "content_hash"]
+
+#: The environment variable that names the cache root (inherited by worker processes).
+CACHE_ENV_VAR = "ZEROGRASP_CACHE"
 
 
 def cache_dir(kind: str) -> Path:
@@ -25,7 +29,7 @@ def cache_dir(kind: str) -> Path:
     Returns:
         Absolute path of an existing directory.
     """
-    root = os.environ.get("ZEROGRASP_CACHE")
+    root = os.environ.get(CACHE_ENV_VAR)
     if root is None:
         xdg = os.environ.get("XDG_CACHE_HOME")
         base = Path(xdg) if xdg else Path.home() / ".cache"
@@ -35,6 +39,22 @@ def cache_dir(kind: str) -> Path:
     path = root_path / kind
     path.mkdir(parents=True, exist_ok=True)
     return path
+
+
+@contextlib.contextmanager
+def cache_root(path: str | Path):
+    """Use ``path`` as the cache root inside the block, in this process and in the worker
+    processes it starts (through ``$ZEROGRASP_CACHE``); the previous setting is restored after.
+    For a measurement on a cold cache (``zerograsp-benchmark --cold-folder``)."""
+    before = os.environ.get(CACHE_ENV_VAR)
+    os.environ[CACHE_ENV_VAR] = str(Path(path).resolve())
+    try:
+        yield Path(os.environ[CACHE_ENV_VAR])
+    finally:
+        if before is None:
+            os.environ.pop(CACHE_ENV_VAR, None)
+        else:
+            os.environ[CACHE_ENV_VAR] = before
 
 
 def content_hash(*parts: bytes | str | float | int) -> str:

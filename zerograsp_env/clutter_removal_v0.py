@@ -145,6 +145,7 @@ class ZeroGraspClutterRemovalEnv(CellEnv):
         self.workspace = ClutterRemovalWorkspace()
         self.layout = CellLayout(camera=giga_side_camera(self.workspace))
         self.pool = ObjectPool(object_dir, ObjectLoadConfig(density_kg_m3=object_density_kg_m3))
+        self.pool.prepare()  # a new folder is converted here, in parallel (a warm one costs ms)
         self.scene_config = (PileConfig(num_objects=self.num_objects) if scene == "pile"
                              else PackedConfig(num_objects=self.num_objects))
         self.hand_executor = FloatingHandExecutor(FloatingHandConfig())

@@ -9,6 +9,8 @@ parsing if it is loaded before Pinocchio (see ``zerograsp_env/__init__.py``).
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import importlib.metadata
 import io
 import logging
@@ -25,7 +27,8 @@ from .cache import atomic_write_bytes, cache_dir, content_hash
 from .errors import MeshLoadError
 from .mesh_repair import convex_hull_or_none
 
-__all__ = ["CONVEX_VOLUME_TOLERANCE", "MAX_HULL_VERTICES", "collision_pieces", "convex_decomposition", "is_convex_mesh"]
+__all__ = ["CONVEX_VOLUME_TOLERANCE", "MAX_HULL_VERTICES", "collision_pieces", "convex_decomposition",
+           "decomposition_tally", "decomposition_version", "is_convex_mesh"]
 
 _log = logging.getLogger(__name__)
 
@@ -38,6 +41,44 @@ _CONVEX_VOLUME_RATIO = 0.995
 MIN_THRESHOLD = 0.01
 #: Bump when the decomposition or hull clean-up changes, so old cache entries are not reused.
 _COACD_CACHE_VERSION = "zerograsp-coacd-v2"
+
+
+@functools.cache
+def decomposition_version() -> str:
+    """What the decompositions' cache entries depend on besides their input: this module's cache
+    version and CoACD's package version (a key part for records that promise those entries)."""
+    return f"{_COACD_CACHE_VERSION}/coacd-{importlib.metadata.version('coacd')}"
+
+
+#: The tally of :func:`decomposition_tally` in progress in this process, else None.
+_TALLY: dict | None = None
+
+
+@contextlib.contextmanager
+def decomposition_tally():
+    """Tally what this process's decompositions do inside the block; yields the tally: seconds
+    in :func:`convex_decomposition` (``decomposition_s``), in the one-hull checks that spare
+    CoACD (``one_hull_check_s``) and in CoACD (``coacd_s``, ``coacd_runs`` runs), and the names
+    of the CoACD cache entries read or written (``cache_files``, in ``cache_dir("coacd")``).
+
+    :meth:`ObjectPool.prepare <zerograsp_env.object_pool.ObjectPool.prepare>` tallies each
+    object it converts. Outside a tally nothing is recorded.
+    """
+    global _TALLY
+    outer = _TALLY
+    _TALLY = {"decomposition_s": 0.0, "one_hull_check_s": 0.0, "coacd_s": 0.0, "coacd_runs": 0, "cache_files": []}
+    try:
+        yield _TALLY
+    finally:
+        _TALLY = outer
+
+
+def _tally(key: str, value) -> None:
+    if _TALLY is not None:
+        if isinstance(_TALLY[key], list):
+            _TALLY[key].append(value)
+        else:
+            _TALLY[key] += value
 
 
 def convex_decomposition(
@@ -82,6 +123,16 @@ def convex_decomposition(
     Raises:
         ValueError: The mesh is flat or degenerate (its convex hull has no volume).
     """
+    t0 = time.perf_counter()
+    try:
+        return _convex_decomposition(mesh, threshold, max_convex_hulls, max_concavity)
+    finally:
+        _tally("decomposition_s", time.perf_counter() - t0)
+
+
+def _convex_decomposition(
+    mesh: trimesh.Trimesh, threshold: float, max_convex_hulls: int, max_concavity: float | None
+) -> tuple[np.ndarray, ...]:
     mesh = trimesh.Trimesh(np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces), process=False)
     whole = _clean_hull(mesh.vertices, min_volume=0.0)
     if whole is None:
@@ -104,7 +155,7 @@ def convex_decomposition(
         warnings.warn(
             "convex decomposition produced no usable piece; using the mesh's convex hull",
             RuntimeWarning,
-            stacklevel=2,
+            stacklevel=3,
         )
         pieces = [whole]
     return tuple(pieces)
@@ -142,12 +193,15 @@ def _decompose_body(
             _COACD_CACHE_VERSION, importlib.metadata.version("coacd"),
         )
         path = cache_dir("coacd") / f"{key}.npz"
+        _tally("cache_files", path.name)
         pieces = _read_hulls(path)
         if pieces is None:
+            t0 = time.perf_counter()
             if unit_mesh.is_watertight:
                 one_hull = _hull_hugs_surface(unit_mesh, whole, threshold)
             else:  # holes are far from the surface, so ask whether the surface hugs the hull
                 one_hull = _surface_hugs_hull(unit, threshold)
+            _tally("one_hull_check_s", time.perf_counter() - t0)
             if one_hull:
                 pieces = [whole]
             else:
@@ -245,6 +299,8 @@ def _run_coacd(
         seed=0,  # deterministic decomposition
     )
     pieces = [h for h in (_clean_hull(np.asarray(v)) for v, _ in parts) if h is not None]
+    _tally("coacd_s", time.perf_counter() - t0)
+    _tally("coacd_runs", 1)
     _log.info(
         "CoACD: %d faces -> %d hulls (%d usable) in %.2f s",
         len(faces), len(parts), len(pieces), time.perf_counter() - t0,

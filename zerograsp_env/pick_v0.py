@@ -252,6 +252,7 @@ class ZeroGraspPickEnv(CellEnv):
                 scale=object_scale, size_range_m=tuple(object_size_range_m), density_kg_m3=object_density_kg_m3
             ),
         )
+        self.pool.prepare()  # a new folder is converted here, in parallel (a warm one costs ms)
         self.ik = PandaIK()
         self.executor = GraspExecutor(self.ik, ExecutionConfig())
         self.hand_executor = FloatingHandExecutor(FloatingHandConfig())

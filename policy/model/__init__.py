@@ -1,8 +1,9 @@
 """The ZeroGrasp network (octree CVAE + multi-object encoder + 3D occlusion fields) on ocnn.
 
 Layers, each importing only those below it:
-``config`` -> ``octree_input`` (per-object octrees, targets) -> ``occlusion`` / ``multi_object``
-/ ``cvae`` (blocks) -> ``network`` (:class:`ZeroGraspNet`) ; ``losses`` (needs only ``config``).
+``config`` -> ``grasp_bins`` (binned heads, in-plane angle) -> ``octree_input`` (per-object
+octrees, targets) -> ``occlusion`` / ``multi_object`` / ``cvae`` (blocks) -> ``network``
+(:class:`ZeroGraspNet`) ; ``losses`` (needs ``config`` and ``grasp_bins``).
 
 Typical use::
 
@@ -17,7 +18,7 @@ from .config import CONFIGS, ModelConfig, config_names, get_config
 from .cvae import OctreeCVAE, kl_divergence, reparameterize
 from .losses import kl_weight_at, zerograsp_loss
 from .multi_object import MultiObjectEncoder, RotaryEmbedding3d
-from .network import ATTRIBUTES, Z_SOURCES, OctreeDecoder, OctreeEncoder, ZeroGraspNet
+from .network import PREDICTED_FIELDS, Z_SOURCES, OctreeDecoder, OctreeEncoder, ZeroGraspNet
 from .occlusion import OcclusionEncoder, occlusion_fields, occlusion_flags
 from .octree_input import (
     OctreeBatch,
@@ -28,7 +29,7 @@ from .octree_input import (
 )
 
 __all__ = [
-    "ATTRIBUTES",
+    "PREDICTED_FIELDS",
     "CONFIGS",
     "Z_SOURCES",
     "ModelConfig",

@@ -59,8 +59,11 @@ class ModelConfig:
             every ``kl_cycle_steps`` steps (ramp, then the full weight for the rest of the
             cycle), which keeps the posterior from collapsing onto the prior; 0 = one ramp.
         occ_weight ... depth_weight: Loss weights (paper appendix).
-        width_scale_m, depth_scale_m: The network regresses width / 0.10 m and depth / 0.04 m,
-            both in [0, 1] (sigmoid), so predictions are clipped to [0, 0.10] and [0, 0.04] m.
+        width_scale_m, depth_scale_m: Width / 0.10 m and depth / 0.04 m lie in [0, 1] (clipped):
+            predictions are in [0, 0.10] and [0, 0.04] m.
+        quality_bins, angle_bins, width_bins, depth_bins: Classes of the binned heads
+            (:mod:`policy.model.grasp_bins`): quality in [0, 1], in-plane angle in [0, pi) rad,
+            width in [0, width_scale_m], depth in [0, depth_scale_m].
     """
 
     cube_size_m: float = 0.32
@@ -101,6 +104,10 @@ class ModelConfig:
     depth_weight: float = 2.5
     width_scale_m: float = 0.10
     depth_scale_m: float = 0.04
+    quality_bins: int = 10
+    angle_bins: int = 12
+    width_bins: int = 16
+    depth_bins: int = 8
 
     def __post_init__(self):
         levels = self.depth - self.latent_depth + 1
@@ -117,8 +124,17 @@ class ModelConfig:
             raise ZeroGraspError(f"occlusion_channels: expected 2 values, found {self.occlusion_channels}")
         if self.kl_cycle_steps and self.kl_cycle_steps < self.kl_anneal_steps:
             raise ZeroGraspError(f"kl_cycle_steps ({self.kl_cycle_steps}) must be 0 or >= kl_anneal_steps ({self.kl_anneal_steps})")
+        for name in ("quality_bins", "angle_bins", "width_bins", "depth_bins"):
+            if getattr(self, name) < 2:
+                raise ZeroGraspError(f"{name} must be >= 2, found {getattr(self, name)}")
         if self.channels[0] % self.heads:
             raise ZeroGraspError(f"channels[0]={self.channels[0]} is not divisible by heads={self.heads}")
+
+    @property
+    def attributes(self) -> tuple[tuple[str, int], ...]:
+        """Per finest node: (name, channels) of the attribute head's raw outputs, in order."""
+        return (("sdf", 1), ("normal", 3), ("graspness", 1), ("quality", self.quality_bins), ("approach", 3),
+                ("angle", self.angle_bins), ("depth", self.depth_bins), ("width", self.width_bins))
 
     def channel(self, depth: int) -> int:
         """Feature channels at octree level ``depth``."""

@@ -4,9 +4,10 @@ Both distributions are diagonal Gaussians over one code z (``z_dim``) per object
 
 * prior: MLP of the object's latent features x averaged over its latent nodes;
 * posterior: MLP of the same pooled features concatenated with a code of the ground-truth
-  octree y (:class:`TargetEncoder`, a light octree encoder of the complete surface: normals and
-  local coordinates at the finest level, stride-2 octree convolutions down to the latent level,
-  average pool per object).
+  octree y (:class:`TargetEncoder`, a light octree encoder of the complete surface and its
+  grasps: normals, local coordinates and the grasp targets at the finest level
+  (:func:`~policy.model.octree_input.target_features`), stride-2 octree convolutions down to
+  the latent level, average pool per object).
 
 Training samples z from the posterior (reparameterisation) and minimises KL(E || P); inference
 uses the prior (its mean by default, or samples).
@@ -20,7 +21,7 @@ from ocnn.octree import Octree
 from torch import nn
 
 from .config import ModelConfig
-from .octree_input import TARGET_CHANNELS, TARGET_FEATURE
+from .octree_input import TARGET_CHANNELS, target_features
 
 __all__ = ["GaussianHead", "OctreeCVAE", "TargetEncoder", "kl_divergence", "reparameterize"]
 
@@ -43,15 +44,15 @@ class TargetEncoder(nn.Module):
         self.out_channels = c(self.latent_depth)
 
     def forward(self, data: torch.Tensor, octree: Octree, depth: int) -> torch.Tensor:
-        """data (nnum[depth], 6) input feature of ``octree`` at level ``depth`` -> (O, C)."""
+        """data (nnum[depth], TARGET_CHANNELS) feature of ``octree`` at level ``depth`` -> (O, C)."""
         x = self.conv1(data, octree, depth)
         for i, d in enumerate(range(depth, self.latent_depth, -1)):
             x = self.down[i](x, octree, d)  # level d -> d - 1
         return ocnn.nn.octree_global_pool(x, octree, self.latent_depth)
 
-    def encode(self, octree: Octree) -> torch.Tensor:
-        """(O, C) code of a target octree built by :mod:`policy.model.octree_input`."""
-        return self(octree.get_input_feature(TARGET_FEATURE, nempty=False), octree, self.depth)
+    def encode(self, octree: Octree, targets: dict) -> torch.Tensor:
+        """(O, C) code of a target octree and its targets built by :mod:`policy.model.octree_input`."""
+        return self(target_features(octree, targets, self.depth), octree, self.depth)
 
 
 class GaussianHead(nn.Module):
@@ -85,10 +86,11 @@ class OctreeCVAE(nn.Module):
         """P(z | x): data (nnum[depth], C) latent features of ``octree`` -> mu, logvar (O, z)."""
         return self.prior(ocnn.nn.octree_global_pool(data, octree, depth))
 
-    def posterior_dist(self, data: torch.Tensor, octree: Octree, depth: int, octree_gt: Octree) -> tuple[torch.Tensor, torch.Tensor]:
-        """E(z | x, y): latent features and the target octree -> mu, logvar (O, z)."""
+    def posterior_dist(self, data: torch.Tensor, octree: Octree, depth: int, octree_gt: Octree,
+                       targets: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        """E(z | x, y): latent features, the target octree and its targets -> mu, logvar (O, z)."""
         pooled = ocnn.nn.octree_global_pool(data, octree, depth)
-        return self.posterior(torch.cat([pooled, self.target_encoder.encode(octree_gt)], 1))
+        return self.posterior(torch.cat([pooled, self.target_encoder.encode(octree_gt, targets)], 1))
 
 
 def kl_divergence(mu_q: torch.Tensor, logvar_q: torch.Tensor, mu_p: torch.Tensor, logvar_p: torch.Tensor) -> torch.Tensor:

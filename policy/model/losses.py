@@ -2,25 +2,32 @@
 
     L = w_occ * sum_levels BCE(split logits, target occupancy)          (mean per level)
       + w_nrm * L1(normal) + w_sdf * L1(sdf)                             (target surface voxels)
-      + w_s * L1(graspness)                                              (target surface voxels)
-      + w_q * L1(quality) + w_a * [(1 - cos approach) + (1 - |cos closing|)]
-      + w_w * L1(width / 0.10 m) + w_d * L1(depth / 0.04 m)              (voxels with a successful try's grasp)
+      + w_s * BCE(graspness logit, executed graspness)                   (voxels with evidence)
+      + w_q * CE(quality bins) + w_a * [(1 - cos approach) + CE(in-plane angle bins)]
+      + w_w * CE(width bins) + w_d * CE(depth bins)                      (voxels with a successful try's grasp)
       + w_kl(step) * KL(E || P)                                          (mean over objects)
 
-The closing direction is compared up to its sign (a parallel gripper turned by 180 deg about the
-approach is the same grasp). The paper uses cross entropy on binned quality / angle / width /
-depth; this implementation regresses them (L1 and cosine), as the brief of this project asks.
-``w_kl(step)`` grows linearly from 0 to ``kl_weight`` over ``kl_anneal_steps`` and restarts every
-``kl_cycle_steps`` (cyclical annealing). ``kl_active_dims`` (logged, not in the total) counts the
-z dimensions whose batch-mean KL exceeds 0.01 nat: 0 means the posterior collapsed onto the prior.
+Graspness is a soft-target binary cross entropy on the voxels where executed tries give
+evidence (``grasp_evidence > 0``); voxels without evidence are unknown, not "no grasp", and do
+not enter the loss. Quality, in-plane angle, width and depth are classified over bins
+(:mod:`policy.model.grasp_bins`) as in the paper; the approach is regressed (cosine). A voxel's
+in-plane angle target is the angle of its closing direction about its own target approach; the
+prediction's angle bins are read about the predicted approach, so a good angle needs a good
+approach. ``w_kl(step)`` grows linearly from 0 to ``kl_weight`` over ``kl_anneal_steps`` and
+restarts every ``kl_cycle_steps`` (cyclical annealing). ``kl_active_dims`` (logged, not in the
+total) counts the z dimensions whose batch-mean KL exceeds 0.01 nat: 0 means the posterior
+collapsed onto the prior.
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 import torch.nn.functional as F
 
 from .config import ModelConfig
+from .grasp_bins import inplane_angle, value_to_bin
 
 __all__ = ["kl_weight_at", "zerograsp_loss"]
 
@@ -38,6 +45,11 @@ def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """Mean of ``x`` (M,) over ``mask`` (M,) bool; 0 (with a gradient path) when empty."""
     m = mask.to(x.dtype)
     return (x * m).sum() / m.sum().clamp(min=1.0)
+
+
+def _masked_ce(logits: torch.Tensor, value: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Cross entropy of binned ``logits`` (M, n) against ``value`` (M,) in [0, 1], mean over ``mask``."""
+    return _masked_mean(F.cross_entropy(logits, value_to_bin(value, logits.shape[1]), reduction="none"), mask)
 
 
 def zerograsp_loss(pred: dict, batch, config: ModelConfig, step: int | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
@@ -69,17 +81,20 @@ def zerograsp_loss(pred: dict, batch, config: ModelConfig, step: int | None = No
     terms["occ"] = torch.stack(occ).sum()
 
     idx = batch.octree_gt.nempty_index(config.depth)  # target surface voxels, in target order
-    p = {k: pred[k][idx] for k in ("sdf", "normal", "graspness", "quality", "approach", "closing", "depth", "width")}
+    p = {k: pred[k][idx] for k in ("sdf", "normal", "graspness_logit", "quality_logits", "approach", "angle_logits",
+                                   "depth_logits", "width_logits")}
     terms["normal"] = (p["normal"] - tg["normal"]).abs().sum(1).mean()
     terms["sdf"] = (p["sdf"] - tg["sdf"]).abs().mean()
-    terms["graspness"] = (p["graspness"] - tg["graspness"]).abs().mean()
+    known = tg["grasp_evidence"] > 0
+    bce = F.binary_cross_entropy_with_logits(p["graspness_logit"], tg["graspness"], reduction="none")
+    terms["graspness"] = _masked_mean(bce, known)
     g = tg["grasp_mask"]
-    terms["quality"] = _masked_mean((p["quality"] - tg["quality"]).abs(), g)
+    terms["quality"] = _masked_ce(p["quality_logits"], tg["quality"], g)
     cos_a = (p["approach"] * tg["approach"]).sum(1)
-    cos_c = (p["closing"] * tg["closing"]).sum(1).abs()
-    terms["angle"] = _masked_mean((1 - cos_a) + (1 - cos_c), g)
-    terms["width"] = _masked_mean((p["width"] - tg["width"]).abs(), g)
-    terms["depth"] = _masked_mean((p["depth"] - tg["depth"]).abs(), g)
+    angle = inplane_angle(tg["approach"], tg["closing"]) / math.pi  # [0, 1)
+    terms["angle"] = _masked_mean(1 - cos_a, g) + _masked_ce(p["angle_logits"], angle, g)
+    terms["width"] = _masked_ce(p["width_logits"], tg["width"], g)
+    terms["depth"] = _masked_ce(p["depth_logits"], tg["depth"], g)
 
     w = config
     total = (w.occ_weight * terms["occ"] + w.normal_weight * terms["normal"] + w.sdf_weight * terms["sdf"]

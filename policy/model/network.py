@@ -16,8 +16,10 @@ kept on every node of a level (ocnn ``nempty=False``).
 
 Attributes at the finest level (every node of the output octree), in the camera frame:
 ``sdf`` (voxel units; surface point = voxel centre - normal * sdf * voxel), ``normal`` (unit),
-``graspness`` and ``quality`` in [0, 1], ``approach`` and ``closing`` (unit), ``depth`` and
-``width`` in [0, 1] (x ``depth_scale_m`` / ``width_scale_m``).
+``graspness`` in [0, 1] (and its ``graspness_logit``), ``approach`` (unit), and the binned heads
+(:mod:`policy.model.grasp_bins`) as ``<name>_logits`` plus their decoded values: ``quality``,
+``depth`` and ``width`` in [0, 1] (softmax expectation; x ``depth_scale_m`` / ``width_scale_m``)
+and ``closing`` (unit, orthogonal to the approach, at the most likely in-plane angle bin).
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from zerograsp_env.errors import ZeroGraspError
 
 from .config import ModelConfig
 from .cvae import OctreeCVAE, kl_divergence, reparameterize
+from .grasp_bins import bin_centers, closing_from_angle, expected_value
 from .multi_object import MultiObjectEncoder
 from .occlusion import OcclusionEncoder, occlusion_fields
 from .octree_input import (
@@ -45,11 +48,10 @@ from .octree_input import (
     node_centers_m,
 )
 
-__all__ = ["ATTRIBUTES", "Z_SOURCES", "OctreeDecoder", "OctreeEncoder", "ZeroGraspNet"]
+__all__ = ["PREDICTED_FIELDS", "Z_SOURCES", "OctreeDecoder", "OctreeEncoder", "ZeroGraspNet"]
 
-#: Per-node attributes of the finest level and their channels in the attribute head.
-ATTRIBUTES = (("sdf", 1), ("normal", 3), ("graspness", 1), ("quality", 1), ("approach", 3),
-              ("closing", 3), ("depth", 1), ("width", 1))
+#: Decoded per-node attributes of the finest level (see the module docstring).
+PREDICTED_FIELDS = ("sdf", "normal", "graspness", "quality", "approach", "closing", "depth", "width")
 #: Where z comes from: the posterior (needs targets), the prior mean or a prior sample.
 Z_SOURCES = ("posterior", "prior_mean", "prior_sample")
 
@@ -93,7 +95,7 @@ class OctreeDecoder(nn.Module):
         self.up = nn.ModuleList([ocnn.modules.OctreeDeconvBnRelu(c(d - 1), c(d), kernel_size=[2], stride=2) for d in levels[1:]])
         self.blocks = nn.ModuleList([_resblocks(c(d), c(d), config.resblocks) for d in levels])
         self.split = nn.ModuleList([_head(c(d), config.head_hidden, 1) for d in levels])
-        self.attributes = _head(c(self.depth), config.head_hidden, sum(n for _, n in ATTRIBUTES))
+        self.attributes = _head(c(self.depth), config.head_hidden, sum(n for _, n in config.attributes))
 
     def forward(self, data: torch.Tensor, skips: dict[int, torch.Tensor], octree_in: Octree, octree_out: Octree,
                 update_octree: bool = False) -> dict:
@@ -107,7 +109,8 @@ class OctreeDecoder(nn.Module):
                 grown in place from the predicted splits (``update_octree``).
 
         Returns:
-            ``logits`` {level: (nnum_out[level],)}, ``attributes`` (nnum_out[depth], 14) raw,
+            ``logits`` {level: (nnum_out[level],)}, ``attributes`` (nnum_out[depth], A) raw
+            (``config.attributes``),
             ``octree_out``.
         """
         logits = {}
@@ -228,7 +231,7 @@ class ZeroGraspNet(nn.Module):
             if z_source == "posterior":
                 if batch.octree_gt is None:
                     raise ZeroGraspError("z_source='posterior' needs a batch built with targets")
-                mu_q, logvar_q = self.cvae.posterior_dist(x, octree_in, lat, batch.octree_gt)
+                mu_q, logvar_q = self.cvae.posterior_dist(x, octree_in, lat, batch.octree_gt, batch.targets)
                 z = reparameterize(mu_q, logvar_q, generator)
                 out["kl_per_dim"] = kl_divergence(mu_q, logvar_q, mu_p, logvar_p)
                 out["kl"] = out["kl_per_dim"].sum(1)
@@ -242,14 +245,23 @@ class ZeroGraspNet(nn.Module):
             octree_out = batch.octree_gt
         dec = self.decoder(x, convs, octree_in, octree_out, update_octree=grow)
         out.update(logits=dec["logits"], octree_out=dec["octree_out"])
-        attrs = dict(zip([n for n, _ in ATTRIBUTES], dec["attributes"].split([k for _, k in ATTRIBUTES], 1)))
-        out.update(
-            sdf=attrs["sdf"][:, 0], normal=F.normalize(attrs["normal"], dim=1),
-            graspness=attrs["graspness"][:, 0].sigmoid(), quality=attrs["quality"][:, 0].sigmoid(),
-            approach=F.normalize(attrs["approach"], dim=1), closing=F.normalize(attrs["closing"], dim=1),
-            depth=attrs["depth"][:, 0].sigmoid(), width=attrs["width"][:, 0].sigmoid(),
-        )
+        out.update(self.decode_attributes(dec["attributes"]))
         return out
+
+    def decode_attributes(self, raw: torch.Tensor) -> dict:
+        """Raw attribute head outputs (N, A) -> the fields of the module docstring."""
+        cfg = self.config
+        a = dict(zip([n for n, _ in cfg.attributes], raw.split([k for _, k in cfg.attributes], 1)))
+        approach = F.normalize(a["approach"], dim=1)
+        angle = bin_centers(cfg.angle_bins, raw.device)[a["angle"].argmax(1)] * np.pi
+        return {
+            "sdf": a["sdf"][:, 0], "normal": F.normalize(a["normal"], dim=1),
+            "graspness_logit": a["graspness"][:, 0], "graspness": a["graspness"][:, 0].sigmoid(),
+            "quality_logits": a["quality"], "quality": expected_value(a["quality"]),
+            "approach": approach, "angle_logits": a["angle"], "closing": closing_from_angle(approach, angle),
+            "depth_logits": a["depth"], "depth": expected_value(a["depth"]),
+            "width_logits": a["width"], "width": expected_value(a["width"]),
+        }
 
     @torch.no_grad()
     def predict(self, scenes: Sequence[dict] | OctreeBatch, sample: bool = False, generator: torch.Generator | None = None,
@@ -288,10 +300,9 @@ class ZeroGraspNet(nn.Module):
         prob = out["logits"][fin][idx].sigmoid()
         centers, obj = node_centers_m(octree, fin, batch.centers_m, batch.half_size_m, nempty=True)
         keep = prob >= 0.5  # octree_split keeps one node even when none is predicted
-        pick = {k: out[k][idx][keep] for k in ("sdf", "normal", "graspness", "quality", "approach", "closing", "depth", "width")}
+        pick = {k: out[k][idx][keep] for k in PREDICTED_FIELDS}
         centers, obj, prob = centers[keep], obj[keep], prob[keep]
-        approach = pick["approach"]
-        closing = F.normalize(pick["closing"] - (pick["closing"] * approach).sum(1, keepdim=True) * approach, dim=1)
+        approach, closing = pick["approach"], pick["closing"]
         fields = {
             "points_m": centers - pick["normal"] * (pick["sdf"] * cfg.voxel_size_m())[:, None],
             "normals": pick["normal"], "voxel_centers_m": centers, "occupancy": prob,

@@ -57,12 +57,18 @@ __all__ = [
     "estimate_normals",
     "node_centers_m",
     "object_center_m",
+    "target_features",
 ]
 
 #: ocnn input feature of the input octree: normal (3), local coordinates (3), rgb (3).
 INPUT_FEATURE, INPUT_CHANNELS = "NLF", 9
-#: ocnn input feature of the target octree (posterior encoder): normal (3), local coords (3).
-TARGET_FEATURE, TARGET_CHANNELS = "NL", 6
+#: ocnn input feature of the target octree (posterior encoder): normal (3), local coords (3);
+#: :func:`target_features` appends the grasp targets to it (TARGET_CHANNELS in all).
+TARGET_FEATURE = "NL"
+#: Grasp targets the posterior sees per finest voxel: graspness, known (evidence > 0),
+#: grasp_mask, quality, approach (3), closing (3), depth, width.
+GRASP_TARGET_CHANNELS = 12
+TARGET_CHANNELS = 6 + GRASP_TARGET_CHANNELS
 #: Normalised points must lie in (-_LIMIT, _LIMIT) (ocnn: strictly inside [-1, 1]).
 _LIMIT = 0.999
 
@@ -279,6 +285,21 @@ def _finest_targets(octree: Octree, idx: torch.Tensor, labels: torch.Tensor, con
         "depth": (src[:, 10] * mask / config.depth_scale_m).clamp(0, 1),
         "width": (src[:, 11] * mask / config.width_scale_m).clamp(0, 1),
     }
+
+
+def target_features(octree_gt: Octree, targets: dict, depth: int) -> torch.Tensor:
+    """(nnum[depth], TARGET_CHANNELS) input of the posterior's target encoder: the ocnn feature
+    ``TARGET_FEATURE`` of every finest node and the grasp targets of the non-empty ones (zeros
+    elsewhere), so that the posterior E(z | x, y) sees the grasps as well as the shape."""
+    geometry = octree_gt.get_input_feature(TARGET_FEATURE, nempty=False)
+    grasp = torch.cat([
+        targets["graspness"][:, None], (targets["grasp_evidence"] > 0).to(geometry.dtype)[:, None],
+        targets["grasp_mask"].to(geometry.dtype)[:, None], targets["quality"][:, None], targets["approach"],
+        targets["closing"], targets["depth"][:, None], targets["width"][:, None],
+    ], 1).to(geometry.dtype)
+    full = geometry.new_zeros(geometry.shape[0], GRASP_TARGET_CHANNELS)
+    full[octree_gt.nempty_mask(depth)] = grasp
+    return torch.cat([geometry, full], 1)
 
 
 def _merge(octrees: list[Octree]) -> Octree:

@@ -16,14 +16,29 @@ Soak (``zerograsp-benchmark --soak 200``): instead of the figures, ``--soak`` ep
 ``seed + 1``, ...; every attempt is the fallback grasp (a cheap policy: the soak tests the envs,
 not a policy). Every ``soak_every`` episodes it prints the episodes per minute and the resident
 memory; the JSON has those rows and, per env, the memory growth after the first report.
+
+Cold folder (``zerograsp-benchmark --cold-folder DIR``): instead of the figures, how long a folder
+of new meshes takes to be ready. Up to ``--cold-objects`` visual mesh files of DIR (evenly spread
+over its sorted files; no URDF, no ``*_collision`` / ``*_vhacd`` file, so every object needs a
+convex decomposition) are copied into a temporary folder and, on a fresh temporary cache (the
+robot's meshes converted into it first, as any cache has them): the cold
+:meth:`~zerograsp_env.object_pool.ObjectPool.prepare` with ``--cold-workers`` processes and how its
+time splits (probe, worker start-up, per-object stages summed over the objects: mesh load /
+repair / mass properties, one-hull checks, CoACD, the rest of the decomposition); then a warm
+pool, probe and load of every object (no process is started); then, unless
+``--no-cold-first-scene``, the time to make a ``ZeroGraspPick-v0`` env on the folder and to reset
+it once.
 """
 
 from __future__ import annotations
 
+import shutil
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -32,8 +47,8 @@ from zerograsp_env.errors import ZeroGraspError
 
 from .output import write_json
 
-__all__ = ["BenchmarkConfig", "SOAK_ENVS", "attempt_figures", "decision_time", "main", "median_rate", "median_time",
-           "resident_memory_mb", "run_benchmark", "soak"]
+__all__ = ["BenchmarkConfig", "SOAK_ENVS", "attempt_figures", "cold_folder", "decision_time", "main", "median_rate",
+           "median_time", "resident_memory_mb", "run_benchmark", "soak", "visual_mesh_files"]
 
 #: The envs of the soak run.
 SOAK_ENVS = ("ZeroGraspPick-v0", "ZeroGraspClutterRemoval-v0")
@@ -49,6 +64,11 @@ class BenchmarkConfig:
         seed: Seed of the scene and of the IK targets (of the first soak episode).
         soak: Episodes per env of a soak run instead of the speed figures (0: the figures).
         soak_every: Episodes between two soak reports.
+        cold_folder: Folder whose visual meshes a cold-folder run copies (none: no such run).
+        cold_objects: Visual meshes a cold-folder run copies (at most).
+        cold_workers: Processes of the cold-folder run's prepare.
+        cold_first_scene: Also time a ZeroGraspPick-v0 env's construction and first reset on
+            the folder.
     """
 
     repeats: int = 20
@@ -56,12 +76,21 @@ class BenchmarkConfig:
     seed: int = 0
     soak: int = 0
     soak_every: int = 10
+    cold_folder: str | None = None
+    cold_objects: int = 16
+    cold_workers: int = 2
+    cold_first_scene: bool = True
 
     def __post_init__(self) -> None:
         if self.repeats < 1 or self.attempts < 1:
             raise ZeroGraspError(f"repeats and attempts must be >= 1, got {self.repeats} and {self.attempts}")
         if self.soak < 0 or self.soak_every < 1:
             raise ZeroGraspError(f"soak must be >= 0 and soak_every >= 1, got {self.soak} and {self.soak_every}")
+        if self.cold_objects < 1 or self.cold_workers < 1:
+            raise ZeroGraspError(f"cold_objects and cold_workers must be >= 1, got {self.cold_objects} and "
+                                 f"{self.cold_workers}")
+        if self.cold_folder is not None and not Path(self.cold_folder).is_dir():
+            raise ZeroGraspError(f"cold_folder {self.cold_folder!r} is not a folder")
 
 
 def median_time(fn: Callable[[], object], repeats: int, clock: Callable[[], float] = time.perf_counter) -> float:
@@ -288,6 +317,116 @@ def soak(episodes: int, seed: int = 0, every: int = 10, report: Callable[[str], 
     return {"rows": rows, "envs": per_env}
 
 
+def visual_mesh_files(src: str | Path, n: int) -> list[Path]:
+    """Up to ``n`` visual mesh files below ``src``, evenly spread over its sorted mesh files:
+    files with a mesh suffix whose stem does not end in a collision-file suffix (``_collision``,
+    ``_vhacd``); no URDF."""
+    from zerograsp_env.objects import COLLISION_FILE_SUFFIXES, MESH_SUFFIXES
+
+    files = sorted(p for p in Path(src).rglob("*") if p.is_file() and p.suffix.lower() in MESH_SUFFIXES
+                   and not p.stem.lower().endswith(COLLISION_FILE_SUFFIXES))
+    if not files:
+        raise ZeroGraspError(f"no visual mesh file below {str(src)!r}")
+    if len(files) <= n:
+        return files
+    return [files[int(i * len(files) / n)] for i in range(n)]
+
+
+def cold_folder(src: str | Path, objects: int = 16, workers: int = 2, seed: int = 0, first_scene: bool = True,
+                report: Callable[[str], object] = print, progress: bool = True) -> dict:
+    """The cold-folder figures (module docstring): cold prepare and its split, warm ready time,
+    time to the first scene. Everything happens in a temporary folder and cache, removed after.
+
+    Returns:
+        ``source``, ``objects`` (the copied file names), ``workers``, ``cold`` (the cold
+        :attr:`~zerograsp_env.object_pool.ObjectPool.last_prepare`: ``wall_s``, ``probe_s``,
+        ``startup_s``, ``object_s``, ``stages_s``, ``per_object``...), ``cold_wall_s``,
+        ``per_object_s`` (median and mean), ``warm`` (``pool_s``, ``probe_s``, ``load_s``,
+        ``total_s``, ``converted``: 0) and, with ``first_scene``, ``first_scene`` (``env_make_s``,
+        ``first_reset_s``).
+    """
+    from zerograsp_env.cache import cache_root
+    from zerograsp_env.object_pool import ObjectPool
+    from zerograsp_env.robot_description import mujoco_ready_urdf
+
+    files = visual_mesh_files(src, objects)
+    out: dict = {"source": str(src), "objects": [p.name for p in files], "workers": workers}
+    with tempfile.TemporaryDirectory(prefix="zerograsp_cold_") as tmp:
+        folder = Path(tmp) / "objects"
+        for p in files:
+            dest = folder / p.relative_to(src)
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(p, dest)
+        with cache_root(Path(tmp) / "cache"):
+            if first_scene:
+                mujoco_ready_urdf()  # the robot's converted meshes: in every cache, not a folder's cost
+            report(f"cold folder: {len(files)} visual meshes of {src}, {workers} workers, fresh cache")
+            t0 = time.perf_counter()
+            pool = ObjectPool(folder)
+            converted = pool.prepare(workers=workers, progress=progress)
+            out["cold_wall_s"] = round(time.perf_counter() - t0, 3)
+            out["cold"] = dict(pool.last_prepare)
+            times = [o["seconds"] for o in out["cold"]["per_object"]]
+            out["per_object_s"] = {"median": round(float(np.median(times)), 3), "mean": round(float(np.mean(times)), 3),
+                                   "max": round(float(np.max(times)), 3)}
+            out["converted"] = converted
+
+            t0 = time.perf_counter()
+            warm_pool = ObjectPool(folder)
+            t1 = time.perf_counter()
+            again = warm_pool.prepare(workers=workers, progress=progress)
+            t2 = time.perf_counter()
+            for i in range(len(warm_pool)):
+                warm_pool.get(i)
+            t3 = time.perf_counter()
+            out["warm"] = {"pool_s": round(t1 - t0, 4), "probe_s": round(t2 - t1, 4), "load_s": round(t3 - t2, 4),
+                           "total_s": round(t3 - t0, 4), "converted": again}
+
+            if first_scene:
+                import gymnasium as gym
+
+                import zerograsp_env  # noqa: F401
+
+                t0 = time.perf_counter()
+                env = gym.make("ZeroGraspPick-v0", object_dir=str(folder))
+                t1 = time.perf_counter()
+                try:
+                    env.reset(seed=seed)
+                    t2 = time.perf_counter()
+                finally:
+                    env.close()
+                out["first_scene"] = {"env_make_s": round(t1 - t0, 3), "first_reset_s": round(t2 - t1, 3),
+                                      "env_probe_s": env.unwrapped.pool.last_prepare["probe_s"]}
+    report(format_cold_folder(out))
+    return out
+
+
+def format_cold_folder(res: dict) -> str:
+    """The cold-folder figures as text lines."""
+    c, w = res["cold"], res["warm"]
+    st = c.get("stages_s", {})
+    lines = [
+        f"{'cold prepare, wall time [s]':<44} {res['cold_wall_s']}  ({c['converted']} objects converted, "
+        f"{c['failed']} failed, {c['workers']} workers)",
+        f"{'  probe [s]':<44} {c['probe_s']}",
+        f"{'  worker start-up (spawn + imports) [s]':<44} {c.get('startup_s')}",
+        f"{'  per-object work, summed [worker-s]':<44} {c.get('object_s')}  (CPU time {c.get('object_cpu_s')} s)",
+        f"{'    mesh load / repair / mass':<44} {st.get('load_repair_mass')}",
+        f"{'    one-hull checks':<44} {st.get('one_hull_checks')}",
+        f"{'    CoACD':<44} {st.get('coacd')}  ({c.get('coacd_runs')} runs)",
+        f"{'    rest of the decomposition':<44} {st.get('decomposition_other')}",
+        f"{'  per object [s]':<44} median {res['per_object_s']['median']}, mean {res['per_object_s']['mean']}, "
+        f"max {res['per_object_s']['max']}",
+        f"{'warm: pool + probe + load every object [s]':<44} {w['total_s']}  (pool {w['pool_s']}, probe "
+        f"{w['probe_s']}, load {w['load_s']}; {w['converted']} converted)",
+    ]
+    if "first_scene" in res:
+        f = res["first_scene"]
+        lines.append(f"{'first scene: env made, first reset [s]':<44} {f['env_make_s']}, {f['first_reset_s']}  "
+                     f"(env's probe {f['env_probe_s']} s)")
+    return "\n".join(lines)
+
+
 def format_figures(res: dict) -> str:
     """The figures as aligned text lines (one per figure, then the network's and stages' notes)."""
     lines = [f"{label.format(scene_objects=res.get('scene_objects')):<52} {res.get(key)}"
@@ -312,7 +451,9 @@ def build_parser():
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     cfg = config_from_args(BenchmarkConfig, args)
-    if cfg.soak:
+    if cfg.cold_folder is not None:
+        res = cold_folder(cfg.cold_folder, cfg.cold_objects, cfg.cold_workers, cfg.seed, cfg.cold_first_scene)
+    elif cfg.soak:
         res = soak(cfg.soak, cfg.seed, cfg.soak_every)
         print("\n".join(f"{k}: RSS growth {v['rss_growth_mb']} MB over {v['episodes']} episodes"
                         for k, v in res["envs"].items()))

@@ -605,6 +605,10 @@ def run_policy(cfg: ClutterRemovalConfig, policy: str, *, workers: int | None = 
         if checkpoint is not None:
             write_json(checkpoint, {"config": checkpoint_key, "records": list(done.values())}, indent=None)
 
+    if todo and cfg.object_dir is not None:  # converted once here, before the round processes
+        from zerograsp_env.object_pool import prepare_object_dir
+
+        prepare_object_dir(cfg.object_dir, progress=progress)
     last = time.monotonic()
     try:
         if todo:

@@ -284,6 +284,11 @@ def evaluate(cfg: EvalConfig, workers: int | None = None, record: str | None = N
         if scene < cfg.scenes:
             results[scene] = res
     todo = [i for i in range(cfg.scenes) if results[i] is None]
+    if todo and cfg.object_dir is not None:  # converted once here, before the scene processes
+        from zerograsp_env.object_pool import prepare_object_dir
+        from zerograsp_env.objects import ObjectLoadConfig
+
+        prepare_object_dir(cfg.object_dir, ObjectLoadConfig(scale=cfg.object_scale), progress=progress)
     tmp = tempfile.mkdtemp(prefix="zerograsp_rec_") if record and workers > 1 else None
     serial = _SerialScenes(record) if workers <= 1 else None
     if serial is not None:

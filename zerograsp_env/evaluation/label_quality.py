@@ -44,7 +44,17 @@ from ..cli import command, config_from_args, config_parser
 from ..errors import PhysicsError, ZeroGraspError
 from .statistics import bootstrap_ci
 
-__all__ = ["ROBOTS", "LabelQualityConfig", "build_parser", "measure_label_quality", "main"]
+__all__ = [
+    "ROBOTS",
+    "LabelQualityConfig",
+    "build_parser",
+    "hand_outcome",
+    "hand_simulation",
+    "main",
+    "measure_label_quality",
+    "place_scene",
+    "scene_asset_loader",
+]
 
 #: Robots the labels are executed with.
 ROBOTS = ("hand", "panda")
@@ -84,7 +94,15 @@ def object_set_config(config: dict) -> ObjectSetConfig:
     return ObjectSetConfig(library=LibraryConfig(**lib), **raw)
 
 
-def _place(sim, scene: dict) -> None:
+def place_scene(sim, scene: dict) -> None:
+    """Put the objects of ``sim`` at a stored scene's poses and remove the unplaced ones.
+
+    Args:
+        sim: A :class:`~zerograsp_env.simulation.SimulationBase` built from the scene's assets
+            (object ``j`` = ``scene["object_ids"][j]``).
+        scene: :meth:`SceneIndex.load_scene` dict: ``poses`` (N, 4, 4) object-to-world [m],
+            ``placed`` (N,) bool.
+    """
     for j, T in enumerate(scene["poses"]):
         if scene["placed"][j]:
             q = np.zeros(4)
@@ -93,6 +111,47 @@ def _place(sim, scene: dict) -> None:
         else:
             sim.remove_object(j)
     mujoco.mj_forward(sim.model, sim.data)
+
+
+def scene_asset_loader(index: SceneIndex):
+    """``assets(scene) -> [ObjectAsset]``: the assets of a scene's objects, in its order, each
+    object of the dataset's object set built once (cached)."""
+    objects = ObjectSet(object_set_config(index.config))
+    asset_of = functools.lru_cache(maxsize=None)(objects.asset)
+    return lambda scene: [asset_of(i) for i in scene["object_ids"]]
+
+
+def hand_simulation(assets, scene: dict):
+    """A :class:`~zerograsp_env.hand_execution.FloatingHandSimulation` of the cell with the
+    scene's objects at their stored poses (the hand parked 2 m above the table)."""
+    from ..hand_execution import FloatingHandSimulation
+    from ..scene import CellLayout
+
+    sim = FloatingHandSimulation(assets, CellLayout())
+    place_scene(sim, scene)
+    return sim
+
+
+def hand_outcome(executor, sim, k: int, grasp) -> tuple[str, bool]:
+    """Execute ``grasp`` (world frame) with the free-floating hand in ``sim``; success = object
+    ``k`` (scene index) is in the hand after the retreat.
+
+    Args:
+        executor: :class:`~zerograsp_env.hand_execution.FloatingHandExecutor`.
+        sim: Its simulation, in the state to grasp from (see :func:`hand_simulation`).
+        k: Index of the object the grasp is aimed at.
+        grasp: :class:`~zerograsp_env.grasp.Grasp`.
+
+    Returns:
+        ``(outcome, success)``: outcome ``"success"``, a
+        :data:`~zerograsp_env.hand_execution.HAND_FAILURE_REASONS` entry, or ``"other_object"``.
+
+    Raises:
+        PhysicsError: The simulation diverged.
+    """
+    res = executor.execute(sim, grasp)
+    ok = bool(res.success and res.grasped_object == k)
+    return ("success" if ok else (res.failure_reason or "other_object")), ok
 
 
 class _Executor:
@@ -109,18 +168,13 @@ class _Executor:
 
     def run(self, assets, scene: dict, k: int, grasp) -> tuple[str | None, bool]:
         """(outcome or None if unreachable, success)."""
-        from ..hand_execution import FloatingHandSimulation
         from ..scene import CellLayout
         from ..simulation import CellSimulation
 
         if self.robot == "hand":
-            sim = FloatingHandSimulation(assets, CellLayout())
-            _place(sim, scene)
-            res = self.hand.execute(sim, grasp)
-            ok = bool(res.success and res.grasped_object == k)
-            return ("success" if ok else (res.failure_reason or "other_object")), ok
+            return hand_outcome(self.hand, hand_simulation(assets, scene), k, grasp)
         sim = CellSimulation(CellLayout(), assets)
-        _place(sim, scene)
+        place_scene(sim, scene)
         if self.arm.plan_approach(sim.arm_qpos_rad, grasp) is None:
             return None, False
         res = self.arm.execute(sim, grasp)
@@ -141,8 +195,7 @@ def measure_label_quality(data: str | Path, split: str = "val", grasps: int = 10
     from ..grasp import Grasp, actions_from_graspnet_array
 
     index = SceneIndex(data, split)  # checks the folder and the split (clear errors)
-    objects = ObjectSet(object_set_config(index.config))
-    asset_of = functools.lru_cache(maxsize=None)(objects.asset)  # each object loaded once
+    assets_of = scene_asset_loader(index)  # each object loaded once
     out: dict = {"data": str(data), "split": split, "scenes": len(index), "seed": seed}
     for robot in robots:
         rng = np.random.default_rng([seed, ROBOTS.index(robot)])
@@ -172,7 +225,7 @@ def measure_label_quality(data: str | Path, split: str = "val", grasps: int = 10
                 rec = index.object_record(scene["object_ids"][k])
                 tries = grasp_set_from_record(rec).subset([g]).transformed(scene["poses"][k])
                 grasp = Grasp.from_action(actions_from_graspnet_array(tries.to_graspnet_rows(object_id=k))[0])
-                assets = [asset_of(i) for i in scene["object_ids"]]
+                assets = assets_of(scene)
                 try:
                     outcome, ok = executor.run(assets, scene, k, grasp)
                 except PhysicsError:
