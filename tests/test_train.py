@@ -117,11 +117,17 @@ def test_resuming_drops_the_log_rows_after_the_checkpoint(tmp_path):
     assert [json.loads(line)["step"] for line in log.read_text().splitlines()] == [1, 2, 3]
 
 
-def test_training_step_profile_lists_every_stage(tiny_dataset):
+def test_training_step_profile_lists_every_stage(tiny_dataset, tmp_path, capsys):
+    """``zerograsp-benchmark --train-step DATA`` prints and writes the stages of a training step."""
     from policy.train import profile_training_step
+    from zerograsp_env.evaluation import benchmark
 
     root, _ = tiny_dataset
-    prof = profile_training_step(str(root), "tiny", steps=3, batch_scenes=1)
+    js = tmp_path / "prof.json"
+    assert benchmark.main(["--train-step", str(root), "--train-config", "tiny", "--train-steps", "3",
+                           "--train-batch", "1", "--json", str(js)]) == 0
+    assert "training step [s]: load" in capsys.readouterr().out
+    prof = json.loads(js.read_text())
     stages = ("load", "build", "encode", "decode", "loss", "backward", "optimizer")
     assert all(prof[k] > 0 for k in stages) and prof["steps"] == 2
     assert prof["step"] >= max(prof[k] for k in stages)

@@ -26,5 +26,8 @@ One module per stage (each command builds its options from its config dataclass 
   physics variants; ``zerograsp-hold-test``);
 * :mod:`.label_quality`: executes labelled positives and negatives of held-out dataset scenes
   with the hand and the arm (``zerograsp-label-quality``);
+* :mod:`.ranking`: does a policy's own score rank its grasps? Its top grasps per object of
+  held-out dataset scenes executed with the hand: precision@1 / @10, AUC, reliability plot
+  (``zerograsp-ranking``);
 * :mod:`.output`: the atomic JSON / text writes of the result files.
 """

@@ -28,6 +28,11 @@ repair / mass properties, one-hull checks, CoACD, the rest of the decomposition)
 pool, probe and load of every object (no process is started); then, unless
 ``--no-cold-first-scene``, the time to make a ``ZeroGraspPick-v0`` env on the folder and to reset
 it once.
+
+Training step (``zerograsp-benchmark --train-step DATA``): instead of the figures, the median
+seconds per stage of a ZeroGrasp training step on DATA's train split
+(:func:`policy.train.profile_training_step`: load, build, encode, decode, loss, backward,
+optimizer), ``--train-steps`` steps of ``--train-batch`` samples with ``--train-config``.
 """
 
 from __future__ import annotations
@@ -69,6 +74,10 @@ class BenchmarkConfig:
         cold_workers: Processes of the cold-folder run's prepare.
         cold_first_scene: Also time a ZeroGraspPick-v0 env's construction and first reset on
             the folder.
+        train_step: Dataset directory of a training-step profile (none: no such run).
+        train_config: Model preset of the training-step profile.
+        train_steps: Steps profiled (the first is left out).
+        train_batch: (scene, view) samples per profiled step.
     """
 
     repeats: int = 20
@@ -80,6 +89,10 @@ class BenchmarkConfig:
     cold_objects: int = 16
     cold_workers: int = 2
     cold_first_scene: bool = True
+    train_step: str | None = None
+    train_config: str = "zerograsp"
+    train_steps: int = 8
+    train_batch: int = 2
 
     def __post_init__(self) -> None:
         if self.repeats < 1 or self.attempts < 1:
@@ -451,7 +464,14 @@ def build_parser():
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     cfg = config_from_args(BenchmarkConfig, args)
-    if cfg.cold_folder is not None:
+    if cfg.train_step is not None:
+        from policy.train import profile_training_step
+
+        res = profile_training_step(cfg.train_step, cfg.train_config, cfg.train_steps, cfg.train_batch, cfg.seed)
+        print("training step [s]: " + ", ".join(f"{k} {res[k]:.3f}" for k in (
+            "load", "build", "encode", "decode", "loss", "backward", "optimizer", "step")))
+        print(f"{res['objects_per_step']:.1f} objects per step, {res['threads']} torch threads, {res['steps']} steps")
+    elif cfg.cold_folder is not None:
         res = cold_folder(cfg.cold_folder, cfg.cold_objects, cfg.cold_workers, cfg.seed, cfg.cold_first_scene)
     elif cfg.soak:
         res = soak(cfg.soak, cfg.seed, cfg.soak_every)
