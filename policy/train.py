@@ -138,15 +138,29 @@ def prior_spread_mm(model, item: dict, generator: torch.Generator, occluded_m: f
     return (float(np.mean(occ)) if occ else float("nan")), (float(np.mean(vis)) if vis else float("nan"))
 
 
+def _auc(scores: np.ndarray, positive: np.ndarray) -> float:
+    """ROC AUC of ``scores`` (N,) for the boolean labels ``positive`` (N,): the Mann-Whitney U
+    over (positives x negatives), ties counting 1/2; NaN without both classes."""
+    from scipy.stats import mannwhitneyu
+
+    pos, neg = scores[positive], scores[~positive]
+    if len(pos) == 0 or len(neg) == 0:
+        return float("nan")
+    return float(mannwhitneyu(pos, neg).statistic / (len(pos) * len(neg)))
+
+
 @torch.no_grad()
 def validate(model, dataset, cfg_model, device, max_items: int, step: int | None = None) -> dict:
-    """Mean loss terms and reconstruction metrics over the first ``max_items`` usable samples."""
+    """Mean loss terms and reconstruction metrics over the first ``max_items`` usable samples,
+    the AUC of the predicted graspness (decoded along the target octree) against the executed
+    graspness > 0.5 on the voxels with evidence (``val_graspness_auc``), and with the CVAE the
+    prior samples' spread (:func:`prior_spread_mm`)."""
     from policy.metrics import reconstruction_metrics
     from policy.model import build_batch, zerograsp_loss
 
     model.eval()
     sums: dict[str, float] = {}
-    recon, spread = [], []
+    recon, spread, graspness = [], [], []
     gen = torch.Generator().manual_seed(0)
     n = 0
     for i in range(len(dataset)):
@@ -156,7 +170,11 @@ def validate(model, dataset, cfg_model, device, max_items: int, step: int | None
         if not _usable(item):
             continue
         batch = build_batch([item], cfg_model).to(device)
-        _, terms = zerograsp_loss(model(batch), batch, cfg_model, step)
+        pred = model(batch)
+        _, terms = zerograsp_loss(pred, batch, cfg_model, step)
+        known = batch.targets["grasp_evidence"] > 0
+        g_pred = pred["graspness"][batch.octree_gt.nempty_index(cfg_model.depth)][known]
+        graspness.append((g_pred.cpu().numpy(), (batch.targets["graspness"][known] > 0.5).cpu().numpy()))
         for k, v in terms.items():
             sums[k] = sums.get(k, 0.0) + float(v)
         for pred, obj in zip(model.predict([item])[0], item["objects"]):
@@ -177,6 +195,8 @@ def validate(model, dataset, cfg_model, device, max_items: int, step: int | None
             val_chamfer_mm=float(finite.mean()) if len(finite) else float("nan"),
             val_f1=float(r[:, 1].mean()), val_nc=float(r[:, 2].mean()),
         )
+    if graspness:
+        out["val_graspness_auc"] = _auc(np.concatenate([g for g, _ in graspness]), np.concatenate([y for _, y in graspness]))
     if spread:
         sp = np.array(spread)
         for col, name in ((0, "val_prior_spread_occluded_mm"), (1, "val_prior_spread_visible_mm")):
@@ -216,11 +236,12 @@ def plot_curves(log_path: Path, out_png: Path) -> None:
         axes[1].set_title("total loss")
         axes[2].plot(vs, [r.get("val_f1", np.nan) for r in val_rows], "o-", label="F1@1cm")
         axes[2].plot(vs, [r.get("val_nc", np.nan) for r in val_rows], "o-", label="NC")
+        axes[2].plot(vs, [r.get("val_graspness_auc", np.nan) for r in val_rows], "^-", label="graspness AUC")
         ax2 = axes[2].twinx()
         ax2.plot(vs, [r.get("val_chamfer_mm", np.nan) for r in val_rows], "s--", color="k", label="CD [mm]")
         ax2.set_ylabel("Chamfer [mm]")
         axes[2].legend(loc="upper left")
-        axes[2].set_title("validation reconstruction")
+        axes[2].set_title("validation: reconstruction, graspness")
     for ax in axes:
         ax.set_xlabel("step")
     fig.tight_layout()

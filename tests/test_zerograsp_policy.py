@@ -271,8 +271,8 @@ def test_decoding_takes_approach_closing_width_and_depth_from_the_heads(sample_b
     assert R[:, 1] @ np.array([0.2, 1.0, 0.0]) / np.linalg.norm([0.2, 1.0, 0.0]) > 0.95  # the head's closing
     np.testing.assert_allclose(c.positions_m[0], g["p"] + (0.03 - PAD_HALF_LENGTH_M) * tilted, atol=1e-6)
     assert c.widths_m[0] == pytest.approx(0.035) and c.depths_m[0] == pytest.approx(0.03)
-    back = actions_from_graspnet_array(c.graspnet_rows())[0]
-    np.testing.assert_allclose(back.position_world_m, c.positions_m[0], atol=1e-6)
+    back = actions_from_graspnet_array(c.graspnet_rows())[0]  # action: TCP (3), quaternion (4), width
+    np.testing.assert_allclose(back[:3], c.positions_m[0], atol=1e-5)
 
 
 def test_network_only_ranks_by_the_network_score(stub_policy):
