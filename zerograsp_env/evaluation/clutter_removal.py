@@ -53,7 +53,7 @@ from zerograsp_env.cli import CliError, command, command_line, config_from_args,
 from zerograsp_env.errors import ZeroGraspError
 
 from .comparison_report import run_footer
-from .output import write_json, write_text
+from .output import write_figure, write_json, write_text
 from .statistics import bootstrap_ci, mcnemar, paired_bootstrap, paired_ratio_bootstrap
 
 __all__ = [
@@ -861,14 +861,10 @@ def format_markdown(result: dict) -> str:
 def plot_results(result: dict, path: str | Path) -> Path:
     """``clutter_removal.png``: GSR and DR per policy with CI whiskers; GIGA's published VGN and
     GIGA figures for the same scene type as dashed lines."""
-    import io
-
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from zerograsp_env.cache import atomic_write_bytes
 
     results = result["results"]
     scene = result["config"]["scene"]
@@ -897,12 +893,7 @@ def plot_results(result: dict, path: str | Path) -> Path:
         ax.set_title(f"{scene}: {label}")
         ax.grid(axis="y", alpha=0.3)
         ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=1, frameon=False)
-    png = io.BytesIO()
-    try:
-        fig.savefig(png, format="png", dpi=120)
-    finally:
-        plt.close(fig)
-    return atomic_write_bytes(Path(path), png.getvalue())
+    return write_figure(path, fig)
 
 
 # ----------------------------------------------------------------------- main

@@ -15,14 +15,11 @@ first-attempt success.
 
 from __future__ import annotations
 
-import io
 import json
 import math
 from pathlib import Path
 
-from zerograsp_env.cache import atomic_write_bytes
-
-from .output import write_json, write_text
+from .output import write_figure, write_json, write_text
 from .statistics import bootstrap_ci, mcnemar, paired_bootstrap
 
 __all__ = [
@@ -413,14 +410,7 @@ def plot_comparison(result: dict, path: str | Path) -> Path:
     for ax in (ax1, ax2):
         ax.set_xticks(x, names, rotation=20, ha="right")
         ax.grid(axis="y", alpha=0.3)
-    png = io.BytesIO()
-    try:
-        fig.savefig(png, format="png", dpi=120)
-    finally:
-        plt.close(fig)
-    path = Path(path)
-    atomic_write_bytes(path, png.getvalue())
-    return path
+    return write_figure(path, fig)
 
 
 def write_report(result: dict, out: str | Path) -> None:

@@ -12,13 +12,29 @@ from pathlib import Path
 
 from zerograsp_env.cache import atomic_write_bytes
 
-__all__ = ["write_json", "write_text"]
+__all__ = ["write_figure", "write_json", "write_text"]
 
 
 def write_text(path: str | Path, text: str) -> Path:
     """Write ``text`` (UTF-8) to ``path`` atomically, creating the folder; returns the path."""
     path = Path(path)
     atomic_write_bytes(path, text.encode("utf-8"))
+    return path
+
+
+def write_figure(path: str | Path, fig, dpi: int = 120) -> Path:
+    """Save a matplotlib figure as PNG to ``path`` atomically and close it; returns the path."""
+    import io
+
+    import matplotlib.pyplot as plt
+
+    png = io.BytesIO()
+    try:
+        fig.savefig(png, format="png", dpi=dpi)
+    finally:
+        plt.close(fig)
+    path = Path(path)
+    atomic_write_bytes(path, png.getvalue())
     return path
 
 

@@ -480,14 +480,12 @@ def markdown_table(result: dict) -> str:
 
 def plot_reliability(result: dict, path: str | Path) -> Path:
     """Reliability plot: success rate per score bin, one line per policy, counts at the points."""
-    import io
-
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..cache import atomic_write_bytes
+    from .output import write_figure
 
     raw = result["plot_scale"] == "raw"
     fig, ax = plt.subplots(figsize=(6.4, 4.8))
@@ -513,14 +511,7 @@ def plot_reliability(result: dict, path: str | Path) -> Path:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper left")
     fig.tight_layout()
-    png = io.BytesIO()
-    try:
-        fig.savefig(png, format="png", dpi=120)
-    finally:
-        plt.close(fig)
-    path = Path(path)
-    atomic_write_bytes(path, png.getvalue())
-    return path
+    return write_figure(path, fig)
 
 
 def build_parser():
