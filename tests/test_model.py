@@ -153,7 +153,8 @@ def test_each_loss_weight_scales_only_its_term(batch, cfg):
     assert float(zerograsp_loss(pred, batch, no_weights)[0]) == 0.0
     if "kl" in terms:  # the KL weight is annealed from 0 at step 0 to kl_weight
         assert float(total - zerograsp_loss(pred, batch, cfg, step=0)[0]) == pytest.approx(
-            cfg.kl_weight * float(terms["kl"]), rel=1e-4)
+            cfg.kl_weight * float(terms["kl_objective"]), rel=1e-4)
+        assert float(terms["kl_objective"]) >= max(float(terms["kl"]), cfg.z_dim * cfg.kl_free_nats) - 1e-6
         assert 0 <= float(terms["kl_active_dims"]) <= cfg.z_dim
 
 
@@ -463,3 +464,21 @@ def test_prior_spread_separates_occluded_and_visible_parts():
 
     occ, vis = prior_spread_mm(TwoShapes(), {"objects": [{"partial_points": seen}]}, torch.Generator())
     assert occ == pytest.approx(4.0, abs=0.01) and vis == pytest.approx(0.0, abs=1e-9)
+
+
+def test_free_bits_leave_a_small_kl_unpenalised(batch, cfg):
+    """A z dimension whose KL is below kl_free_nats gets no gradient from the KL term; one above
+    it does (free bits against posterior collapse)."""
+    pred = {"kl": torch.zeros(batch.num_objects)}
+    kl = torch.zeros(batch.num_objects, cfg.z_dim)
+    kl[:, 0] = 3 * cfg.kl_free_nats  # above the floor
+    kl[:, 1] = 0.5 * cfg.kl_free_nats  # below it
+    kl.requires_grad_(True)
+    torch.manual_seed(0)
+    with torch.no_grad():
+        out = ZeroGraspNet(cfg)(batch)
+    out = {**out, "kl_per_dim": kl, "kl": kl.sum(1)}
+    total, terms = zerograsp_loss(out, batch, cfg)
+    (total - total.detach()).backward()
+    assert kl.grad[:, 0].abs().min() > 0 and torch.all(kl.grad[:, 1] == 0)
+    assert float(terms["kl_objective"]) == pytest.approx(3 * cfg.kl_free_nats + (cfg.z_dim - 1) * cfg.kl_free_nats, rel=1e-5)

@@ -33,7 +33,7 @@ def test_training_writes_checkpoint_log_curves_and_weights(run):
     for row in train_rows:  # every logged total is the weighted sum of the logged terms (one step per row)
         weighted = sum(getattr(cfg, f"{t}_weight") * row[t]
                        for t in ("occ", "normal", "sdf", "graspness", "quality", "angle", "width", "depth"))
-        weighted += kl_weight_at(cfg, row["step"] - 1) * row["kl"]
+        weighted += kl_weight_at(cfg, row["step"] - 1) * row["kl_objective"]
         assert row["total"] == pytest.approx(weighted, rel=1e-4), row
     assert [r["step"] for r in val_rows] == [2, 4]
     assert {"val_total", "val_f1", "val_nc", "val_prior_spread_occluded_mm", "val_prior_spread_visible_mm",

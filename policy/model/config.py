@@ -58,6 +58,9 @@ class ModelConfig:
         kl_cycle_steps: Cyclical annealing (as the authors' release): the ramp restarts from 0
             every ``kl_cycle_steps`` steps (ramp, then the full weight for the rest of the
             cycle), which keeps the posterior from collapsing onto the prior; 0 = one ramp.
+        kl_free_nats: Free bits: each z dimension's batch-mean KL below this [nat] costs nothing
+            (the loss uses ``sum_d max(kl_free_nats, mean KL_d)``), so the posterior may carry
+            that much information per dimension without pressure to collapse onto the prior.
         occ_weight ... depth_weight: Loss weights (paper appendix).
         width_scale_m, depth_scale_m: Width / 0.10 m and depth / 0.04 m lie in [0, 1] (clipped):
             predictions are in [0, 0.10] and [0, 0.04] m.
@@ -94,6 +97,7 @@ class ModelConfig:
     kl_weight: float = 0.5
     kl_anneal_steps: int = 500
     kl_cycle_steps: int = 1000
+    kl_free_nats: float = 0.1
     occ_weight: float = 1.0
     normal_weight: float = 1.0
     sdf_weight: float = 1.0

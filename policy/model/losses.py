@@ -5,7 +5,7 @@
       + w_s * BCE(graspness logit, executed graspness)                   (voxels with evidence)
       + w_q * CE(quality bins) + w_a * [(1 - cos approach) + CE(in-plane angle bins)]
       + w_w * CE(width bins) + w_d * CE(depth bins)                      (voxels with a successful try's grasp)
-      + w_kl(step) * KL(E || P)                                          (mean over objects)
+      + w_kl(step) * sum_d max(free, mean_objects KL_d(E || P))           (free bits per z dimension)
 
 Graspness is a soft-target binary cross entropy on the voxels where executed tries give
 evidence (``grasp_evidence > 0``); voxels without evidence are unknown, not "no grasp", and do
@@ -14,7 +14,8 @@ not enter the loss. Quality, in-plane angle, width and depth are classified over
 in-plane angle target is the angle of its closing direction about its own target approach; the
 prediction's angle bins are read about the predicted approach, so a good angle needs a good
 approach. ``w_kl(step)`` grows linearly from 0 to ``kl_weight`` over ``kl_anneal_steps`` and
-restarts every ``kl_cycle_steps`` (cyclical annealing). ``kl_active_dims`` (logged, not in the
+restarts every ``kl_cycle_steps`` (cyclical annealing); ``free = kl_free_nats`` (free bits). The
+logged ``kl`` is the plain KL (mean over objects), ``kl_objective`` the free-bits term in the total. ``kl_active_dims`` (logged, not in the
 total) counts the z dimensions whose batch-mean KL exceeds 0.01 nat: 0 means the posterior
 collapsed onto the prior.
 """
@@ -102,7 +103,9 @@ def zerograsp_loss(pred: dict, batch, config: ModelConfig, step: int | None = No
              + w.angle_weight * terms["angle"] + w.width_weight * terms["width"] + w.depth_weight * terms["depth"])
     if "kl" in pred:
         terms["kl"] = pred["kl"].mean()
-        terms["kl_active_dims"] = (pred["kl_per_dim"].detach().mean(0) > 0.01).sum().to(terms["kl"].dtype)
-        total = total + kl_weight_at(config, step) * terms["kl"]
+        per_dim = pred["kl_per_dim"].mean(0)
+        terms["kl_objective"] = per_dim.clamp(min=config.kl_free_nats).sum()
+        terms["kl_active_dims"] = (per_dim.detach() > 0.01).sum().to(terms["kl"].dtype)
+        total = total + kl_weight_at(config, step) * terms["kl_objective"]
     terms["total"] = total
     return total, terms
