@@ -236,7 +236,7 @@ def plot_curves(log_path: Path, out_png: Path) -> None:
         axes[1].set_title("total loss")
         axes[2].plot(vs, [r.get("val_f1", np.nan) for r in val_rows], "o-", label="F1@1cm")
         axes[2].plot(vs, [r.get("val_nc", np.nan) for r in val_rows], "o-", label="NC")
-        axes[2].plot(vs, [r.get("val_graspness_auc", np.nan) for r in val_rows], "^-", label="graspness AUC")
+        axes[2].plot(vs, [100 * r.get("val_graspness_auc", np.nan) for r in val_rows], "^-", label="graspness AUC x 100")
         ax2 = axes[2].twinx()
         ax2.plot(vs, [r.get("val_chamfer_mm", np.nan) for r in val_rows], "s--", color="k", label="CD [mm]")
         ax2.set_ylabel("Chamfer [mm]")
