@@ -221,6 +221,7 @@ def test_output_shapes(batch, cfg):
 
 
 def test_gradients_reach_every_parameter(batch, cfg):
+    cfg = dataclasses.replace(cfg, kl_free_nats=0.0)  # free bits stop the KL gradient while KL < the floor
     torch.manual_seed(0)
     net = ZeroGraspNet(cfg).train()
     loss, _ = zerograsp_loss(net(batch), batch, cfg)
