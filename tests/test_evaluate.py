@@ -31,7 +31,7 @@ def _one_line_error(err: str) -> str:
 
 
 def test_cli_writes_json_table_and_verified_recording(tmp_path, capsys):
-    js, rrd = tmp_path / "r.json", tmp_path / "r.rrd"
+    js, rrd = tmp_path / "new" / "r.json", tmp_path / "r.rrd"  # a folder that does not exist yet, as `make demo`'s runs/
     assert main(["--policy", "oracle", "--scenes", "1", "--objects-per-scene", "2", "--json", str(js), "--record", str(rrd), *SMALL]) == 0
     out = capsys.readouterr().out
     assert "success rate" in out and "policy oracle" in out

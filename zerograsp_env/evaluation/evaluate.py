@@ -296,6 +296,8 @@ def evaluate(cfg: EvalConfig, workers: int | None = None, record: str | None = N
     else:
         all_jobs = scene_tasks(cfg, tmp)
         fn, jobs = _run_scene_job, [all_jobs[i] for i in todo]
+    if checkpoint:
+        Path(checkpoint).parent.mkdir(parents=True, exist_ok=True)
     log = open(checkpoint, "a", encoding="utf-8") if checkpoint else None
     try:
         for j, res in run_tasks(fn, jobs, workers=workers, desc=cfg.policy, progress=progress,
