@@ -20,7 +20,8 @@ within ``max_depth_shift`` of the pads) are the candidates for contact:
   the dataset's labels, ``q = min(n_L . y, -n_R . y)`` with the median outward normals of the
   two contact bands; a grasp whose ``q`` is below ``min_quality`` is ``not_antipodal``.
 
-Everything is vectorised over grasps with a KD-tree ball query per grasp; lengths in metres.
+Everything is vectorised: the points of a grasp's object are moved into the frames of all its
+grasps at once (in chunks of ``max_pairs`` grasp-point pairs); lengths in metres.
 """
 
 from __future__ import annotations
@@ -28,7 +29,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from zerograsp_env.hand import HandGeometry
 
@@ -101,6 +101,7 @@ def refine_grasps(
     object_index: np.ndarray | None = None,
     config: ContactRefinementConfig = ContactRefinementConfig(),
     object_normals: np.ndarray | list[np.ndarray] | None = None,
+    max_pairs: int = 200_000,
 ) -> RefinedGrasps:
     """Refine G grasps against the reconstructed points of their objects.
 
@@ -113,6 +114,7 @@ def refine_grasps(
         config: Gaps, depth shift, limits.
         object_normals: Outward unit normals matching ``object_points_m`` (same structure), for
             the contact quality; None skips it.
+        max_pairs: Grasp-point pairs held in memory at once.
 
     Raises:
         ValueError: Inconsistent shapes or an object index out of range.
@@ -146,35 +148,35 @@ def refine_grasps(
     x_lo = -hand.pad_half_length_m - cfg.max_depth_shift_m
     x_hi = hand.pad_half_length_m + cfg.max_depth_shift_m
     for k, cloud in enumerate(clouds):
-        sel = np.flatnonzero(idx == k)
-        if len(sel) == 0 or len(cloud) == 0:
-            continue
-        tree = cKDTree(cloud)
-        radius = np.sqrt((W[sel] / 2 + cfg.max_gap_m) ** 2 + half_h**2 + max(-x_lo, x_hi) ** 2)
-        balls = tree.query_ball_point(P[sel], radius)
-        for g, near in zip(sel, balls):
-            if not near:
+        for sel in np.array_split(np.flatnonzero(idx == k), max(1, int(np.ceil(np.sum(idx == k) * len(cloud) / max_pairs)))):
+            if len(sel) == 0 or len(cloud) == 0:
                 continue
-            q = (cloud[near] - P[g]) @ R[g]  # (k, 3) gripper frame
-            inside = (np.abs(q[:, 2]) <= half_h) & (np.abs(q[:, 1]) <= W[g] / 2 + cfg.max_gap_m) & (q[:, 0] >= x_lo) & (q[:, 0] <= x_hi)
-            q = q[inside]
-            ny = normals[k][np.asarray(near)[inside]] @ R[g][:, 1] if normals is not None else None  # normals . y
-            n_slab[g] = len(q)
-            if len(q) < cfg.min_points:
+            Rg = R[sel]
+            # (g, N) coordinates of the points in the grasps' frames, one matrix product per axis
+            qx, qy, qz = ((cloud @ Rg[:, :, c].T).T - np.einsum("gk,gk->g", P[sel], Rg[:, :, c])[:, None] for c in range(3))
+            inside = ((np.abs(qz) <= half_h) & (np.abs(qy) <= W[sel][:, None] / 2 + cfg.max_gap_m)
+                      & (qx >= x_lo) & (qx <= x_hi))
+            n_slab[sel] = inside.sum(1)
+            ok = n_slab[sel] >= cfg.min_points
+            sel, qx, qy, inside, Rg = sel[ok], qx[ok], qy[ok], inside[ok], Rg[ok]
+            if not len(sel):
                 continue
-            y_left, y_right = q[:, 1].max(), q[:, 1].min()
-            in_l, in_r = q[:, 1] >= y_left - cfg.contact_band_m, q[:, 1] <= y_right + cfg.contact_band_m
-            z_contact = 0.5 * (q[in_l, 0].mean() + q[in_r, 0].mean())
-            if ny is not None:  # outward normals: +y at the left contact, -y at the right one
-                quality[g] = min(float(np.median(ny[in_l])), float(np.median(-ny[in_r])))
-            s = float(y_left - y_right)
+            y_left = np.where(inside, qy, -np.inf).max(1)
+            y_right = np.where(inside, qy, np.inf).min(1)
+            in_l = inside & (qy >= y_left[:, None] - cfg.contact_band_m)
+            in_r = inside & (qy <= y_right[:, None] + cfg.contact_band_m)
+            z_contact = 0.5 * ((qx * in_l).sum(1) / in_l.sum(1) + (qx * in_r).sum(1) / in_r.sum(1))
+            if normals is not None:  # outward normals: +y at the left contact, -y at the right one
+                ny = Rg[:, :, 1] @ normals[k].T  # (g, N) normals . y
+                left_q = np.ma.median(np.ma.masked_array(ny, ~in_l), axis=1).filled(np.nan)
+                right_q = np.ma.median(np.ma.masked_array(-ny, ~in_r), axis=1).filled(np.nan)
+                quality[sel] = np.minimum(left_q, right_q)
+            s = y_left - y_right
             centre = 0.5 * (y_left + y_right)
-            gap = 0.5 * (W[g] - s)  # dW after re-centring (equal on both sides)
-            width = s + 2.0 * float(np.clip(gap, cfg.min_gap_m, cfg.max_gap_m))
-            shift = float(np.clip(z_contact, -cfg.max_depth_shift_m, cfg.max_depth_shift_m))
-            out_P[g] = P[g] + centre * R[g][:, 1] + shift * R[g][:, 0]
-            out_W[g], span[g], dshift[g], cshift[g] = width, s, shift, centre
-            reason[g] = "too_wide" if s > cfg.max_span_m else ""
-            if not reason[g] and quality[g] < cfg.min_quality:
-                reason[g] = "not_antipodal"
+            gap = 0.5 * (W[sel] - s)  # dW after re-centring (equal on both sides)
+            width = s + 2.0 * np.clip(gap, cfg.min_gap_m, cfg.max_gap_m)
+            shift = np.clip(z_contact, -cfg.max_depth_shift_m, cfg.max_depth_shift_m)
+            out_P[sel] = P[sel] + centre[:, None] * Rg[:, :, 1] + shift[:, None] * Rg[:, :, 0]
+            out_W[sel], span[sel], dshift[sel], cshift[sel] = width, s, shift, centre
+            reason[sel] = np.where(s > cfg.max_span_m, "too_wide", np.where(quality[sel] < cfg.min_quality, "not_antipodal", ""))
     return RefinedGrasps(out_P, out_W, span, dshift, cshift, n_slab, quality, reason)

@@ -235,26 +235,36 @@ def check_grasps(
         max_points_in_collision: Tolerated points inside the hand (noise).
         min_points_between_fingers: Fewer points in the closing region = empty grasp.
     """
+    res = _check_offsets(positions_world_m, rotations_world, widths_m, points_world_m, (0.0,), hand, table_height_m,
+                         table_clearance_m, max_points_in_collision, min_points_between_fingers)
+    return CollisionResult(*(x[:, 0] for x in res))
+
+
+def _check_offsets(positions_world_m, rotations_world, widths_m, points_world_m, backoffs_m, hand=HandGeometry(),
+                   table_height_m=0.0, table_clearance_m=0.003, max_points_in_collision=0, min_points_between_fingers=10
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`check_grasps` with every TCP moved back along its approach by each of the S
+    ``backoffs_m`` [m]: ``(collides, points_in_collision, points_between_fingers, empty)``,
+    each (G, S)."""
     P = np.asarray(positions_world_m, dtype=float).reshape(-1, 3)
     R = np.asarray(rotations_world, dtype=float).reshape(-1, 3, 3)
     W = np.broadcast_to(np.asarray(widths_m, dtype=float), (len(P),))
     pts = np.asarray(points_world_m, dtype=float).reshape(-1, 3)
+    offsets = np.asarray(backoffs_m, dtype=float).reshape(-1)
     if len(R) != len(P):
         raise ValueError(f"rotations: expected ({len(P)}, 3, 3), found {np.shape(rotations_world)}")
-    G = len(P)
-    n_coll = np.zeros(G, dtype=np.int64)
-    n_between = np.zeros(G, dtype=np.int64)
-    below = np.zeros(G, dtype=bool)
-    if G == 0:
-        return CollisionResult(below.copy(), n_coll, n_between, below.copy())
-    if len(pts):
-        n_coll, n_between = _count_points_in_hand(P, R, W, pts, hand)
-    if table_height_m is not None:
+    shape = (len(P), len(offsets))
+    n_coll = np.zeros(shape, dtype=np.int64)
+    n_between = np.zeros(shape, dtype=np.int64)
+    below = np.zeros(shape, dtype=bool)
+    if len(P) and len(pts):
+        n_coll, n_between = _count_points_in_hand(P, R, W, pts, hand, offsets)
+    if len(P) and table_height_m is not None:
         corners = _box_corners(_hand_boxes(hand, W))  # (G, 8 B, 3) in the gripper frame
-        z = np.einsum("gk,gck->gc", R[:, 2, :], corners) + P[:, None, 2]
-        below = np.min(z, axis=1) < table_height_m + table_clearance_m
+        z = np.einsum("gk,gck->gc", R[:, 2, :], corners) + P[:, None, 2]  # (G, 8 B) at offset 0
+        below = np.min(z, axis=1)[:, None] - offsets[None] * R[:, 2, 0][:, None] < table_height_m + table_clearance_m
     collides = (n_coll > max_points_in_collision) | below
-    return CollisionResult(collides, n_coll, n_between, n_between < min_points_between_fingers)
+    return collides, n_coll, n_between, n_between < min_points_between_fingers
 
 
 @dataclass(frozen=True)
@@ -300,27 +310,21 @@ def deepest_free_backoff(
     W = np.broadcast_to(np.asarray(widths_m, dtype=float), (len(P),))
     if not len(backoffs_m):
         raise ValueError("backoffs_m: expected at least one offset")
-    free = np.zeros(len(P), dtype=bool)
-    backoff = np.zeros(len(P))
-    collides = np.zeros(len(P), dtype=bool)
-    empty = np.zeros(len(P), dtype=bool)
-    for s in backoffs_m:
-        todo = np.flatnonzero(~free)
-        if not len(todo):
-            break
-        res = check_grasps(P[todo] - s * R[todo, :, 0], R[todo], W[todo], points_world_m, **check_kwargs)
-        ok = ~res.collides & ~res.empty
-        free[todo[ok]] = True
-        backoff[todo[ok]] = s
-        collides[todo] = res.collides
-        empty[todo] = ~res.collides & res.empty
+    collides_s, _, _, empty_s = _check_offsets(P, R, W, points_world_m, backoffs_m, **check_kwargs)  # (G, S)
+    ok = ~collides_s & ~empty_s
+    free = ok.any(axis=1)
+    first = np.argmax(ok, axis=1)  # the first free offset (0 where none)
+    backoff = np.where(free, np.asarray(backoffs_m, dtype=float)[first], 0.0)
+    collides, empty = collides_s[:, -1], ~collides_s[:, -1] & empty_s[:, -1]  # at the last offset tried
     return BackoffResult(free, backoff, collides & ~free, empty & ~free)
 
 
 def _count_points_in_hand(
-    P: np.ndarray, R: np.ndarray, W: np.ndarray, pts: np.ndarray, hand: HandGeometry, max_pairs: int = 2_000_000
+    P: np.ndarray, R: np.ndarray, W: np.ndarray, pts: np.ndarray, hand: HandGeometry,
+    backoffs_m: np.ndarray = np.zeros(1), max_pairs: int = 500_000,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Points inside the hand boxes (a point in two boxes counts once) and between the pads.
+    """Points inside the hand boxes (a point in two boxes counts once) and between the pads,
+    with the TCP moved back along the approach by each of the S ``backoffs_m`` [m].
 
     Dense and vectorised: every point is moved into every grasp frame (torch, float32, in
     chunks of at most ``max_pairs`` grasp-point pairs), then tested against the boxes of
@@ -329,8 +333,12 @@ def _count_points_in_hand(
     both; palm and wrist need not be centred); the closing region is
     :meth:`HandGeometry.closing_region`, strictly inside ``|y| < w / 2``.
 
+    A broad phase first keeps the grasp-point pairs inside the envelope of every box and the
+    closing region over all offsets; only those get the exact tests. Every point is moved into
+    a grasp frame once for all offsets (a back-off of s adds s to its x).
+
     Returns:
-        ``(points_in_collision, points_between_fingers)``, each (G,) int64.
+        ``(points_in_collision, points_between_fingers)``, each (G, S) int64.
     """
     import torch
 
@@ -344,34 +352,40 @@ def _count_points_in_hand(
     if not np.array_equal(right, mirror):
         raise ValueError("hand.boxes: the right-finger boxes are not the mirror images of the left ones")
     (base, _, h_lo), (tip, _, h) = hand.closing_region(0.0)
+    # Broad phase: the envelope of every box and the closing region in the gripper frame (|y|
+    # up to the widest opening's finger boxes); only points inside it get the exact tests.
+    every = np.concatenate([boxes, [[[base, 0.0, h_lo], [tip, 0.0, h]]]])
+    (x_lo, _, z_lo), (x_hi, _, z_hi) = every[:, 0].min(0), every[:, 1].max(0)
+    y_hi = max(float(np.max(W)) / 2 + float(left[:, 1, 1].max()), float(np.abs(rigid[:, :, 1]).max()), float(np.max(W)) / 2)
+    offsets = np.asarray(backoffs_m, dtype=np.float32).reshape(-1)
+    x_lo, x_hi = x_lo - float(offsets.max()), x_hi - float(offsets.min())
     pts_t = torch.from_numpy(np.ascontiguousarray(pts, dtype=np.float32))
-    n_coll = np.zeros(len(P), dtype=np.int64)
-    n_between = np.zeros(len(P), dtype=np.int64)
+    n_coll = np.zeros((len(P), len(offsets)), dtype=np.int64)
+    n_between = np.zeros((len(P), len(offsets)), dtype=np.int64)
     chunk = max(1, max_pairs // len(pts))
     with torch.no_grad():
         for s in range(0, len(P), chunk):
             Rg = torch.from_numpy(np.ascontiguousarray(R[s : s + chunk], dtype=np.float32))
             Pg = torch.from_numpy(np.ascontiguousarray(P[s : s + chunk], dtype=np.float32))
-            half_w = torch.from_numpy(np.ascontiguousarray(W[s : s + chunk] / 2, dtype=np.float32))[:, None]
+            half_w_g = torch.from_numpy(np.ascontiguousarray(W[s : s + chunk] / 2, dtype=np.float32))
             q = torch.einsum("nk,gkj->gnj", pts_t, Rg) - torch.einsum("gk,gkj->gj", Pg, Rg)[:, None]
-            qx, qz, ay = q[..., 0], q[..., 2], q[..., 1].abs()
-            inside = torch.zeros(qx.shape, dtype=torch.bool)
-            for (x0, y0, z0), (x1, y1, z1) in left.tolist():  # each with its mirror image
-                across = (qx >= x0) & (qx <= x1) & (qz >= z0) & (qz <= z1)
-                inside |= across & (ay >= half_w + y0) & (ay <= half_w + y1)
-            for box in rigid:
-                inside |= _in_box(q, box)
-            n_coll[s : s + chunk] = inside.sum(dim=1).numpy()
-            slab = (qx >= base) & (qx <= tip) & (qz >= h_lo) & (qz <= h)
-            n_between[s : s + chunk] = (slab & (ay < half_w)).sum(dim=1).numpy()
+            near = ((q[..., 0] >= x_lo) & (q[..., 0] <= x_hi) & (q[..., 2] >= z_lo) & (q[..., 2] <= z_hi)
+                    & (q[..., 1].abs() <= y_hi))
+            g, n = near.nonzero(as_tuple=True)
+            qn, half_w = q[g, n], half_w_g[g]  # (M, 3), (M,)
+            qz, ay = qn[:, 2], qn[:, 1].abs()
+            for k, off in enumerate(offsets.tolist()):
+                qx = qn[:, 0] + off
+                inside = torch.zeros(qx.shape, dtype=torch.bool)
+                for (x0, y0, z0), (x1, y1, z1) in left.tolist():  # each with its mirror image
+                    across = (qx >= x0) & (qx <= x1) & (qz >= z0) & (qz <= z1)
+                    inside |= across & (ay >= half_w + y0) & (ay <= half_w + y1)
+                for (bx0, by0, bz0), (bx1, by1, bz1) in rigid.tolist():
+                    inside |= (qx >= bx0) & (qx <= bx1) & (qn[:, 1] >= by0) & (qn[:, 1] <= by1) & (qz >= bz0) & (qz <= bz1)
+                slab = (qx >= base) & (qx <= tip) & (qz >= h_lo) & (qz <= h) & (ay < half_w)
+                n_coll[s : s + chunk, k] = torch.bincount(g[inside], minlength=len(Rg)).numpy()
+                n_between[s : s + chunk, k] = torch.bincount(g[slab], minlength=len(Rg)).numpy()
     return n_coll, n_between
-
-
-def _in_box(q, box: np.ndarray):
-    """Points ``q`` (..., 3) (torch) inside the inclusive box ``[min, max]`` (2, 3)."""
-    (x0, y0, z0), (x1, y1, z1) = (map(float, c) for c in box)
-    x, y, z = q[..., 0], q[..., 1], q[..., 2]
-    return (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1) & (z >= z0) & (z <= z1)
 
 
 def _hand_boxes(hand: HandGeometry, widths_m: np.ndarray) -> np.ndarray:

@@ -24,6 +24,7 @@ and ``closing`` (unit, orthogonal to the approach, at the most likely in-plane a
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Sequence
 
 import numpy as np
@@ -40,6 +41,7 @@ from .cvae import OctreeCVAE, kl_divergence, reparameterize
 from .grasp_bins import bin_centers, closing_from_angle, expected_value
 from .multi_object import MultiObjectEncoder
 from .occlusion import OcclusionEncoder, occlusion_fields
+from .octree_conv import use_gather_convs
 from .octree_input import (
     INPUT_CHANNELS,
     INPUT_FEATURE,
@@ -131,6 +133,19 @@ class OctreeDecoder(nn.Module):
         return {"logits": logits, "attributes": self.attributes(x), "octree_out": octree_out}
 
 
+@contextlib.contextmanager
+def _eval_mode(module: nn.Module):
+    """Run in eval mode and restore the previous mode (no module walk when already in eval)."""
+    if not module.training:
+        yield
+        return
+    module.eval()
+    try:
+        yield
+    finally:
+        module.train(True)
+
+
 class ZeroGraspNet(nn.Module):
     """ZeroGrasp: shape reconstruction and grasp attributes from per-object octrees.
 
@@ -154,6 +169,7 @@ class ZeroGraspNet(nn.Module):
             self.cvae = OctreeCVAE(c, config)
             self.z_fuse = nn.Linear(c + config.z_dim, c)
         self.decoder = OctreeDecoder(config)
+        use_gather_convs(self)  # same weights and results, faster on a CPU (policy.model.octree_conv)
 
     def num_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())
@@ -263,7 +279,7 @@ class ZeroGraspNet(nn.Module):
             "width_logits": a["width"], "width": expected_value(a["width"]),
         }
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def predict(self, scenes: Sequence[dict] | OctreeBatch, sample: bool = False, generator: torch.Generator | None = None,
                 encoded: dict | None = None) -> list[list[dict]]:
         """Reconstruct every object and predict one grasp per reconstructed surface point.
@@ -288,13 +304,9 @@ class ZeroGraspNet(nn.Module):
         """
         cfg = self.config
         batch = scenes if isinstance(scenes, OctreeBatch) else build_batch(scenes, cfg, with_targets=False)
-        training = self.training
-        self.eval()
-        try:
+        with _eval_mode(self):
             out = self(batch, z_source="prior_sample" if sample else "prior_mean", generator=generator, grow=True,
                        encoded=encoded)
-        finally:
-            self.train(training)
         octree, fin = out["octree_out"], cfg.depth
         idx = octree.nempty_index(fin)
         prob = out["logits"][fin][idx].sigmoid()
@@ -320,18 +332,14 @@ class ZeroGraspNet(nn.Module):
             results[int(batch.scene_index[o])].append(r)
         return results
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def predict_samples(self, scenes: Sequence[dict] | OctreeBatch, num_samples: int, generator: torch.Generator | None = None,
                         with_mean: bool = False) -> list[list[list[dict]]]:
         """``num_samples`` outputs of :meth:`predict` with z sampled from the prior (the batch is
         encoded once; only the CVAE and the decoder run per sample). With ``with_mean`` the
         prior-mean prediction comes first (``num_samples + 1`` outputs)."""
         batch = scenes if isinstance(scenes, OctreeBatch) else build_batch(scenes, self.config, with_targets=False)
-        training = self.training
-        self.eval()
-        try:
+        with _eval_mode(self):
             encoded = self.encode(batch)
-        finally:
-            self.train(training)
         outs = [self.predict(batch, encoded=encoded)] if with_mean else []
         return outs + [self.predict(batch, sample=True, generator=generator, encoded=encoded) for _ in range(num_samples)]

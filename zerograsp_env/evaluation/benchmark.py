@@ -52,7 +52,7 @@ from zerograsp_env.errors import ZeroGraspError
 
 from .output import write_json
 
-__all__ = ["BenchmarkConfig", "SOAK_ENVS", "attempt_figures", "cold_folder", "decision_time", "main", "median_rate",
+__all__ = ["BenchmarkConfig", "SOAK_ENVS", "attempt_figures", "cold_folder", "cpu_matmul_gflops", "decision_time", "main", "median_rate",
            "median_time", "resident_memory_mb", "run_benchmark", "soak", "visual_mesh_files"]
 
 #: The envs of the soak run.
@@ -122,6 +122,17 @@ def median_rate(fn: Callable[[], object], repeats: int, per_call: int = 1,
     return per_call / median_time(fn, repeats, clock)
 
 
+def cpu_matmul_gflops(repeats: int, n: int = 1024) -> float:
+    """GFLOP/s of an (n x n) float32 matrix product with torch's threads at the median of
+    ``repeats``: the machine's speed when the other figures were taken (shared machines vary
+    by up to 2x between runs, so figures compare only beside it)."""
+    import torch
+
+    a = torch.rand(n, n)
+    a @ a  # warm-up
+    return 2.0 * n**3 / median_time(lambda: a @ a, repeats) / 1e9
+
+
 def decision_time(policy, obs: dict, repeats: int, clock: Callable[[], float] = time.perf_counter
                   ) -> tuple[float, dict[str, float]]:
     """Median wall time of one decision (``reset`` + ``act``) after one warm-up decision, and
@@ -182,7 +193,7 @@ def run_benchmark(repeats: int = 20, attempts: int = 6, seed: int = 0) -> dict:
     env.reset(seed=seed)
     u = env.unwrapped
     sim, renderer = u.sim, u._renderer
-    out: dict = {"scene_objects": sim.num_objects}
+    out: dict = {"scene_objects": sim.num_objects, "cpu_matmul_gflops": cpu_matmul_gflops(repeats)}
     out["render_rgb_fps"] = median_rate(lambda: renderer.render_rgb(sim.data), repeats)
     out["render_depth_fps"] = median_rate(lambda: renderer.render_depth(sim.data), repeats)
     out["render_segmentation_fps"] = median_rate(lambda: renderer.render_geom_ids(sim.data), repeats)
@@ -273,6 +284,7 @@ LABELS = {
     "network_inference_s": "ZeroGrasp network, one scene [s]",
     "policy_zerograsp_s": "zerograsp policy, one decision (sim masks) [s]",
     "policy_zerograsp_depth_masks_s": "zerograsp policy, one decision (depth masks) [s]",
+    "cpu_matmul_gflops": "reference: float32 1024x1024 matrix product [GFLOP/s]",
 }
 
 
