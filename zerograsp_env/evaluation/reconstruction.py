@@ -1,14 +1,30 @@
 """Reconstruction quality on unseen objects: CD [mm], F1@1cm and NC, next to "observed points
-only" (stage: the networks' reconstructions on dataset scenes), ``zerograsp-reconstruction``.
+only" (stage: the networks' reconstructions on dataset scenes or on env scenes),
+``zerograsp-reconstruction``.
 
-Example::
+Examples::
 
     zerograsp-reconstruction --data ~/.cache/zerograsp/datasets/zg --split test --json runs/recon.json
+    zerograsp-reconstruction --scene packed --object-dir .../clutter-objects/packed/test --rounds 50 \\
+        --json runs/recon_packed.json
 
-For every (scene, view) of the split, every visible object is reconstructed by each network
-(by default the shipped ``zerograsp`` and ``octree-unet`` weights; prior mean) and compared with its complete ground-truth surface (camera frame). The trivial
-baseline "observed points only" uses the object's masked depth points with normals estimated
-from them. Results are averaged over objects, overall and per family.
+Two modes, exactly one of ``--data`` and ``--scene``:
+
+* ``--data DIR`` (:func:`evaluate_reconstruction`): every (scene, view) of the dataset split;
+  ground truth from the dataset's object records.
+* ``--scene pile|packed`` (:func:`evaluate_env_reconstruction`): ``--rounds`` scenes of
+  ``ZeroGraspClutterRemoval-v0`` with the objects of ``--object-dir`` (default the env's
+  built-in set), round ``r`` reset with the clutter-removal seed ``seed * 1_000_000 + r``; the
+  network input comes from the observation (the env's segmentation, ``--depth-noise`` as the
+  benchmark), the ground truth from the env's PRIVILEGED object meshes and poses (evaluation
+  only; policies never see them), see :func:`env_object_ground_truth`.
+
+Every visible object is reconstructed by each network (by default the shipped ``zerograsp`` and
+``octree-unet`` weights; prior mean) and compared with its complete ground-truth surface, both
+in the camera frame (OpenCV axes: x right, y down, z forward) [m]. The trivial baseline
+"observed points only" uses the object's masked depth points with normals estimated from them.
+Results are averaged over objects, overall and per family (dataset: object family; env: object
+name).
 """
 
 from __future__ import annotations
@@ -25,32 +41,65 @@ from zerograsp_env.errors import ZeroGraspError
 
 from .output import write_json, write_text
 
-__all__ = ["ReconstructionConfig", "build_parser", "default_models", "evaluate_reconstruction", "main",
-           "markdown_table", "parse_weights", "plot_examples"]
+__all__ = ["ReconstructionConfig", "build_parser", "default_models", "env_object_ground_truth",
+           "evaluate_env_reconstruction", "evaluate_reconstruction", "main", "markdown_table", "parse_weights",
+           "plot_examples"]
 
 
 @dataclass(frozen=True)
 class ReconstructionConfig:
-    """One ``zerograsp-reconstruction`` run.
+    """One ``zerograsp-reconstruction`` run: dataset scenes (``data``) or env scenes (``scene``).
 
     Attributes:
-        data: Dataset folder; required.
-        split: Split to evaluate (the test split holds objects never seen in training).
+        data: Dataset folder (dataset mode); exactly one of data and scene is required.
+        split: Split to evaluate (the test split holds objects never seen in training; dataset mode).
         weights: Weights to evaluate as [NAME=]FILE (the name defaults to the file's stem);
             empty: the shipped zerograsp and octree-unet weights.
-        max_items: Evaluate only the first (scene, view) items (none: all).
+        max_items: Evaluate only the first (scene, view) items (none: all; dataset mode).
+        scene: Env mode: pile or packed scenes of ZeroGraspClutterRemoval-v0.
+        object_dir: Env mode: folder of URDF (or mesh) objects, e.g. .../clutter-objects/packed/test;
+            none for the env's built-in objects.
+        rounds: Env mode: scenes to evaluate (one reset each).
+        seed: Env mode: round r resets the env with seed * 1000000 + r (as zerograsp-clutter-removal).
+        depth_noise: Env mode: GIGA's "dex" depth noise in the observations (as the benchmark).
     """
 
     data: str | None = None
     split: str = "test"
     weights: tuple[str, ...] = ()
     max_items: int | None = None
+    scene: str | None = None
+    object_dir: str | None = None
+    rounds: int = 50
+    seed: int = 0
+    depth_noise: bool = True
 
     def __post_init__(self) -> None:
-        if not self.data:
-            raise ZeroGraspError("data: a generated dataset folder is required (--data DIR)")
+        from zerograsp_env.clutter_removal_v0 import SCENES
+
+        from .clutter_removal import ROUND_SEED_STRIDE
+
+        if not self.data and not self.scene:
+            raise ZeroGraspError("data or scene: one is required (--data DIR for dataset scenes, "
+                                 "or --scene pile|packed for env scenes)")
+        if self.data and self.scene:
+            raise ZeroGraspError(f"data and scene: give only one (--data DIR or --scene pile|packed), "
+                                 f"got data {self.data!r} and scene {self.scene!r}")
         if self.max_items is not None and self.max_items < 1:
             raise ZeroGraspError(f"max_items must be >= 1 or none, got {self.max_items}")
+        if self.scene:
+            if self.scene not in SCENES:
+                raise ZeroGraspError(f"unknown scene {self.scene!r}; valid: {', '.join(SCENES)}")
+            if isinstance(self.rounds, bool) or not isinstance(self.rounds, int) or not 1 <= self.rounds <= ROUND_SEED_STRIDE:
+                raise ZeroGraspError(f"rounds must be an integer within 1..{ROUND_SEED_STRIDE}, got {self.rounds!r}")
+            if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+                raise ZeroGraspError(f"seed must be an integer >= 0, got {self.seed!r}")
+            if self.max_items is not None:
+                raise ZeroGraspError("max_items applies to dataset scenes (--data); env scenes take --rounds")
+        elif self.object_dir is not None:
+            raise ZeroGraspError("object_dir applies to env scenes: it needs --scene pile|packed")
+        if self.object_dir is not None and not Path(self.object_dir).is_dir():
+            raise ZeroGraspError(f"object_dir {self.object_dir!r} is not a folder")
         object.__setattr__(self, "weights", tuple(self.weights))
         parse_weights(self.weights)
 
@@ -84,9 +133,76 @@ def default_models() -> dict[str, str]:
     return {k: str(v) for k, v in files.items() if v.is_file()} or {"zerograsp": str(DEFAULT_WEIGHTS)}
 
 
+def _load_models(weights: str | dict[str, str] | None) -> tuple[dict[str, str], dict]:
+    """``({name: file}, {name: network})`` of a weights file (``zerograsp``), ``{name: file}`` or
+    None (:func:`default_models`)."""
+    from policy.weights import load_model
+
+    if weights is None:
+        weights = default_models()
+    elif not isinstance(weights, dict):
+        weights = {"zerograsp": str(weights)}
+    return dict(weights), {name: load_model(path) for name, path in weights.items()}
+
+
+class _Scores:
+    """Per-object metrics of every method, overall and per family, and their summaries.
+
+    Both modes score an object with :meth:`add`: the observed points (normals estimated from
+    them with ``knn`` neighbours) and each network's reconstruction against the ground truth,
+    all in one frame [m].
+    """
+
+    def __init__(self, methods, knn: int):
+        self.names = [*methods, "observed_points_only"]
+        self.knn = knn
+        self.per: dict[str, list] = {k: [] for k in self.names}
+        self.fam: dict[str, dict[str, list]] = defaultdict(lambda: {k: [] for k in self.names})
+
+    def add(self, family: str, observed, gt, gt_normals, predictions: dict[str, dict]) -> None:
+        """Score one object.
+
+        Args:
+            family: Group of the per-family summary.
+            observed: (P, 3) observed points [m].
+            gt, gt_normals: (N, 3) ground-truth surface points [m] and unit normals.
+            predictions: ``{method: {"points_m" (M, 3), "normals" (M, 3)}}`` (the network's
+                output for this object).
+        """
+        import torch
+
+        from policy.metrics import reconstruction_metrics
+        from policy.model import estimate_normals
+
+        obs_n = estimate_normals(torch.from_numpy(np.ascontiguousarray(observed)), self.knn).numpy()
+        rows = {"observed_points_only": reconstruction_metrics(observed, obs_n, gt, gt_normals)}
+        for name, pred in predictions.items():
+            # nothing reconstructed: F1 and NC 0, CD undefined (counted as the worst seen)
+            rows[name] = (reconstruction_metrics(pred["points_m"], pred["normals"], gt, gt_normals)
+                          if len(pred["points_m"]) else None)
+        for k, m in rows.items():
+            vals = (np.nan, 0.0, 0.0) if m is None else (m.chamfer_mm, m.f1, m.normal_consistency)
+            self.per[k].append(vals)
+            self.fam[family][k].append(vals)
+
+    @staticmethod
+    def summary(rows: list) -> dict:
+        r = np.array(rows, dtype=float).reshape(-1, 3)
+        cd = r[:, 0]
+        cd = np.where(np.isfinite(cd), cd, np.nanmax(cd) if np.isfinite(cd).any() else np.nan)
+        return {"objects": len(r), "chamfer_mm": round(float(np.mean(cd)), 3), "f1": round(float(r[:, 1].mean()), 2),
+                "normal_consistency": round(float(r[:, 2].mean()), 2)}
+
+    def result(self) -> dict:
+        """``{"methods": {name: summary}, name: summary..., "per_family": {family: {name: summary}}}``."""
+        methods = {k: self.summary(v) for k, v in self.per.items()}
+        return {"methods": methods, **methods,
+                "per_family": {f: {k: self.summary(v[k]) for k in self.names} for f, v in sorted(self.fam.items())}}
+
+
 def evaluate_reconstruction(data: str, split: str = "test", weights: str | dict[str, str] | None = None,
                             max_items: int | None = None, progress: bool = True) -> dict:
-    """Metrics of one or several networks and of the observed points, per object.
+    """Metrics of one or several networks and of the observed points, per object (dataset scenes).
 
     Args:
         data: Dataset folder.
@@ -98,62 +214,130 @@ def evaluate_reconstruction(data: str, split: str = "test", weights: str | dict[
     Returns:
         ``{"split", "items", "methods": {name: summary}, "per_family": {family: {name: summary}}}``
         plus each summary at the top level under its name (``observed_points_only`` too);
-        a summary is ``{"objects", "chamfer_mm", "f1", "normal_consistency"}``.
+        a summary is ``{"objects", "chamfer_mm", "f1", "normal_consistency"}`` (CD in [mm], F1
+        at 1 cm and NC as :func:`policy.metrics.reconstruction_metrics` gives them), all
+        metrics in the camera frame.
     """
-    import torch
     from tqdm import tqdm
 
     from policy.data.dataset import GraspSceneDataset
-    from policy.metrics import reconstruction_metrics
-    from policy.model import estimate_normals
-    from policy.weights import load_model
 
-    if weights is None:
-        weights = default_models()
-    elif not isinstance(weights, dict):
-        weights = {"zerograsp": str(weights)}
-    models = {name: load_model(path) for name, path in weights.items()}
-    knn = next(iter(models.values())).config.normal_knn
+    weights, models = _load_models(weights)
+    scores = _Scores(models, next(iter(models.values())).config.normal_knn)
     ds = GraspSceneDataset(data, split)
     n = len(ds) if max_items is None else min(max_items, len(ds))
-    names = [*models, "observed_points_only"]
-    per: dict[str, list] = {k: [] for k in names}
-    fam: dict[str, dict[str, list]] = defaultdict(lambda: {k: [] for k in names})
     for i in tqdm(range(n), desc=f"reconstruction {split}", disable=not progress):
         item = ds[i]
         if not item["objects"]:
             continue
         preds = {name: m.predict([item])[0] for name, m in models.items()}
         for j, obj in enumerate(item["objects"]):
-            gt, gt_n = obj["surface_points"], obj["surface_normals"]
-            obs = obj["partial_points"]
-            obs_n = estimate_normals(torch.from_numpy(obs), knn).numpy()
-            rows = {"observed_points_only": reconstruction_metrics(obs, obs_n, gt, gt_n)}
-            for name, p in preds.items():
-                pred = p[j]
-                # nothing reconstructed: F1 and NC 0, CD undefined (counted as the worst seen)
-                rows[name] = reconstruction_metrics(pred["points_m"], pred["normals"], gt, gt_n) if len(pred["points_m"]) else None
-            for k, m in rows.items():
-                vals = (np.nan, 0.0, 0.0) if m is None else (m.chamfer_mm, m.f1, m.normal_consistency)
-                per[k].append(vals)
-                fam[obj["family"]][k].append(vals)
+            scores.add(obj["family"], obj["partial_points"], obj["surface_points"], obj["surface_normals"],
+                       {name: p[j] for name, p in preds.items()})
+    res = scores.result()
+    return {"split": split, "items": n, "weights": weights, "methods": res.pop("methods"), **res}
 
-    def summary(rows: list) -> dict:
-        r = np.array(rows, dtype=float).reshape(-1, 3)
-        cd = r[:, 0]
-        cd = np.where(np.isfinite(cd), cd, np.nanmax(cd) if np.isfinite(cd).any() else np.nan)
-        return {"objects": len(r), "chamfer_mm": round(float(np.mean(cd)), 3), "f1": round(float(r[:, 1].mean()), 2),
-                "normal_consistency": round(float(r[:, 2].mean()), 2)}
 
-    methods = {k: summary(v) for k, v in per.items()}
-    return {
-        "split": split,
-        "items": n,
-        "weights": dict(weights),
-        "methods": methods,
-        **methods,
-        "per_family": {f: {k: summary(v[k]) for k in names} for f, v in sorted(fam.items())},
-    }
+def env_object_ground_truth(env, obs: dict, scene: dict, rng: np.random.Generator) -> list[dict]:
+    """The complete ground-truth surface of every object of a network input, camera frame.
+
+    Uses the PRIVILEGED ``env.unwrapped.privileged_objects()`` (true meshes and poses; for
+    evaluation only, policies never see it), matched to ``scene["objects"]`` by segmentation
+    label. Each object's visual mesh (``ObjectAsset.vertices_m`` / ``faces``, the mesh that is
+    rendered; scaled as in the scene) is sampled as the dataset's ground truth
+    (:func:`policy.data.object_labels.sample_surface`, ``ObjectLabelConfig().surface_points``
+    points) and moved object -> world (``T_world_object``) -> camera (the inverse of
+    ``obs["cam_to_world"]``, OpenCV axes: x right, y down, z forward).
+
+    Args:
+        env: A reset ``ZeroGraspClutterRemoval-v0`` (or ``ZeroGraspPick-v0``) env.
+        obs: Its current observation (``cam_to_world`` (4, 4), world frame [m]).
+        scene: :func:`policy.observation.scene_from_observation` of ``obs``.
+        rng: Generator of the surface samples.
+
+    Returns:
+        One dict per matched object, in ``scene["objects"]`` order: ``index`` (position in
+        ``scene["objects"]``), ``label``, ``name`` (the object's name without the ``#k`` suffix of
+        repeated objects), ``partial_points`` (P, 3) the observed points, ``surface_points``
+        (N, 3) float32 [m], ``surface_normals`` (N, 3) float32 unit outward, ``T_cam_object``
+        (4, 4); all in the camera frame.
+    """
+    from policy.data.object_labels import ObjectLabelConfig, sample_surface
+
+    count = ObjectLabelConfig().surface_points
+    T_cam_world = np.linalg.inv(np.asarray(obs["cam_to_world"], dtype=float))
+    truth = {int(o.label): o for o in env.unwrapped.privileged_objects()}
+    out = []
+    for j, obj in enumerate(scene["objects"]):
+        true = truth.get(int(obj["label"]))
+        if true is None:
+            continue
+        T = T_cam_world @ np.asarray(true.T_world_object, dtype=float)  # object -> camera
+        R, t = T[:3, :3], T[:3, 3]
+        pts, nrm = sample_surface(true.asset, count, rng)
+        out.append({"index": j, "label": int(obj["label"]), "name": true.name.split("#")[0],
+                    "partial_points": obj["partial_points"],
+                    "surface_points": (pts @ R.T + t).astype(np.float32),
+                    "surface_normals": (nrm @ R.T).astype(np.float32), "T_cam_object": T})
+    return out
+
+
+def evaluate_env_reconstruction(scene: str, object_dir: str | None, rounds: int = 50, seed: int = 0,
+                                weights: str | dict[str, str] | None = None, depth_noise: bool = True,
+                                progress: bool = True) -> dict:
+    """Metrics of one or several networks and of the observed points, per object (env scenes).
+
+    One ``ZeroGraspClutterRemoval-v0`` env is made; round ``r`` resets it with
+    :func:`~zerograsp_env.evaluation.clutter_removal.round_seed` ``(seed, r)`` (the same scenes
+    as ``zerograsp-clutter-removal`` with that seed), builds the network input from the
+    observation (:func:`policy.observation.scene_from_observation`: the env's segmentation,
+    camera frame), reconstructs every object with each network (prior mean) and scores it
+    against :func:`env_object_ground_truth`. Deterministic given the arguments.
+
+    Args:
+        scene: ``"pile"`` or ``"packed"``.
+        object_dir: Folder of URDF (or mesh) objects; None for the env's built-in objects.
+        rounds: Scenes to evaluate.
+        seed: Round ``r`` uses the env seed ``seed * 1_000_000 + r``.
+        weights: A weights file (reported as ``zerograsp``), ``{name: file}``, or None for
+            :func:`default_models`.
+        depth_noise: GIGA's "dex" depth noise in the observations.
+        progress: A progress bar over the rounds.
+
+    Returns:
+        As :func:`evaluate_reconstruction` (``methods``, each summary under its name,
+        ``per_family`` grouped by object name, metrics in the camera frame: CD [mm], F1 at
+        1 cm, NC), with ``scene``, ``object_dir``, ``rounds``, ``seed``, ``depth_noise``,
+        ``items`` (rounds) and ``weights`` in place of ``split``.
+    """
+    import gymnasium as gym
+    from tqdm import tqdm
+
+    from policy.observation import scene_from_observation
+
+    from .clutter_removal import round_seed
+
+    weights, models = _load_models(weights)
+    scores = _Scores(models, next(iter(models.values())).config.normal_knn)
+    # the env is registered by the zerograsp_env package (imported with this module)
+    env = gym.make("ZeroGraspClutterRemoval-v0", scene=scene, object_dir=object_dir, depth_noise=depth_noise)
+    try:
+        for r in tqdm(range(rounds), desc=f"reconstruction {scene}", disable=not progress):
+            rs = round_seed(seed, r)
+            obs, _ = env.reset(seed=rs)
+            net_scene = scene_from_observation(obs)
+            if not net_scene["objects"]:
+                continue
+            truth = env_object_ground_truth(env, obs, net_scene, np.random.default_rng(rs))
+            preds = {name: m.predict([net_scene])[0] for name, m in models.items()}
+            for obj in truth:
+                scores.add(obj["name"], obj["partial_points"], obj["surface_points"], obj["surface_normals"],
+                           {name: p[obj["index"]] for name, p in preds.items()})
+    finally:
+        env.close()
+    res = scores.result()
+    return {"scene": scene, "object_dir": object_dir, "rounds": rounds, "seed": seed, "depth_noise": depth_noise,
+            "items": rounds, "weights": weights, "methods": res.pop("methods"), **res}
 
 
 def markdown_table(res: dict) -> str:
@@ -229,20 +413,24 @@ def build_parser():
     p.add_argument("--json", default=None, metavar="FILE.json", help="write the metrics as JSON")
     p.add_argument("--markdown", default=None, metavar="FILE.md", help="write the table here")
     p.add_argument("--figure", default=None, metavar="FILE.png",
-                   help="also draw 4 objects: observed / reconstructed / true")
+                   help="also draw 4 objects: observed / reconstructed / true (dataset mode)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
 
 @command
 def main(argv: list[str] | None = None) -> int:
-    import zerograsp_env  # noqa: F401
-
     args = build_parser().parse_args(argv)
     specs = tuple(w.strip() for arg in (args.weights or ()) for w in arg.split(",") if w.strip())
     cfg = config_from_args(ReconstructionConfig, args, weights=specs)
     weights = parse_weights(cfg.weights)
-    res = evaluate_reconstruction(cfg.data, cfg.split, weights, cfg.max_items, progress=not args.quiet)
+    if cfg.scene:
+        if args.figure:
+            raise ZeroGraspError("--figure draws dataset objects: it needs --data")
+        res = evaluate_env_reconstruction(cfg.scene, cfg.object_dir, cfg.rounds, cfg.seed, weights,
+                                          depth_noise=cfg.depth_noise, progress=not args.quiet)
+    else:
+        res = evaluate_reconstruction(cfg.data, cfg.split, weights, cfg.max_items, progress=not args.quiet)
     table = markdown_table(res)
     print(table)
     if args.json:
