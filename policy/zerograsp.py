@@ -48,6 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
+from zerograsp_env.allocator import keep_freed_memory
 from zerograsp_env.camera import depth_to_points_world, transform_points
 from zerograsp_env.errors import ZeroGraspError
 from zerograsp_env.executor import ExecutionConfig
@@ -67,29 +68,6 @@ from .zerograsp_config import COLLISION_MODES, MASK_SOURCES, ZeroGraspConfig
 __all__ = ["COLLISION_MODES", "MASK_SOURCES", "ZeroGraspConfig", "ZeroGraspPolicy", "ZeroGraspPrediction"]
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
-
-
-def keep_freed_memory(mmap_threshold_bytes: int = 32 << 20, trim_threshold_bytes: int = 256 << 20) -> bool:
-    """Tune glibc's allocator of this process for the network's large temporary tensors.
-
-    By default glibc maps big blocks afresh and returns freed memory to the system, so every
-    decision page-faults its column matrices in again (about 17 000 faults, 15 % of a decision
-    on 2 cores). This serves blocks up to ``mmap_threshold_bytes`` (glibc's maximum, 32 MB)
-    from the heap and keeps up to ``trim_threshold_bytes`` of freed heap. Resident memory then
-    stays at its peak instead of falling back between decisions. Returns False where there is
-    no glibc (nothing changes).
-    """
-    import ctypes
-    import ctypes.util
-
-    name = ctypes.util.find_library("c")
-    try:
-        libc = ctypes.CDLL(name or "libc.so.6")
-        mallopt = libc.mallopt
-    except (OSError, AttributeError):
-        return False
-    M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # malloc.h
-    return bool(mallopt(M_MMAP_THRESHOLD, int(mmap_threshold_bytes))) and bool(mallopt(M_TRIM_THRESHOLD, int(trim_threshold_bytes)))
 
 
 @dataclass
@@ -150,7 +128,7 @@ class ZeroGraspPolicy:
             torch.set_num_threads(int(config.threads))
         self.model = model if model is not None else load_model(config.weights or DEFAULT_WEIGHTS)
         self.model.eval()
-        keep_freed_memory()
+        keep_freed_memory()  # the network's big temporaries stay in the heap (zerograsp_env.allocator)
         self._exec = ExecutionConfig()
         self._reach = ReachabilityChecker(self._exec)
         self._memory = RepeatMemory(config.repeat)

@@ -176,7 +176,7 @@ class ZeroGraspClutterRemovalEnv(CellEnv):
                 break
         else:
             raise ZeroGraspError(f"10 {self.scene_kind} scenes in a row came out empty; check the objects")
-        self._close_renderer()
+        self._drop_scene()
         self.scene = scene
         assets = list(scene.assets)
         self.sim = FloatingHandSimulation(assets, self.layout) if self.robot == "hand" else CellSimulation(self.layout, assets)

@@ -11,6 +11,7 @@ import numpy as np
 import trimesh
 from gymnasium import spaces
 
+from .allocator import release_freed_memory
 from .camera import CameraConfig, CameraRenderer, DepthNoiseConfig, apply_depth_noise, cam_to_world_opencv
 from .clutter import ClutterConfig, drop_and_settle
 from .errors import PhysicsError, ZeroGraspError
@@ -144,6 +145,14 @@ class CellEnv(gym.Env):
             self._renderer.close()
             self._renderer = None
 
+    def _drop_scene(self) -> None:
+        """Before a new scene: close the renderer, drop the simulation and hand the freed heap
+        back to the system (:func:`zerograsp_env.allocator.release_freed_memory`), so resident
+        memory stays flat over thousands of episodes."""
+        self._close_renderer()
+        self.sim = None
+        release_freed_memory()
+
 
 class ZeroGraspPickEnv(CellEnv):
     """A Franka Panda picks objects from clutter into a bin; one step = one grasp attempt.
@@ -274,7 +283,7 @@ class ZeroGraspPickEnv(CellEnv):
         lo, hi = self.num_objects_range
         n = int(rng.integers(lo, hi + 1))
         assets = self.pool.sample(n, rng)
-        self._close_renderer()
+        self._drop_scene()
         self.sim = (CellSimulation(self.layout, assets) if self.robot == "panda"
                     else FloatingHandSimulation(assets, self.layout))
         self._renderer = CameraRenderer(self.sim.model, CAMERA_NAME, self.layout.camera)
