@@ -148,9 +148,10 @@ def refine_grasps(
     x_lo = -hand.pad_half_length_m - cfg.max_depth_shift_m
     x_hi = hand.pad_half_length_m + cfg.max_depth_shift_m
     for k, cloud in enumerate(clouds):
-        for sel in np.array_split(np.flatnonzero(idx == k), max(1, int(np.ceil(np.sum(idx == k) * len(cloud) / max_pairs)))):
-            if len(sel) == 0 or len(cloud) == 0:
-                continue
+        members = np.flatnonzero(idx == k)
+        if len(members) == 0 or len(cloud) == 0:
+            continue
+        for sel in np.array_split(members, min(len(members), int(np.ceil(len(members) * len(cloud) / max_pairs)))):
             Rg = R[sel]
             # (g, N) coordinates of the points in the grasps' frames, one matrix product per axis
             qx, qy, qz = ((cloud @ Rg[:, :, c].T).T - np.einsum("gk,gk->g", P[sel], Rg[:, :, c])[:, None] for c in range(3))

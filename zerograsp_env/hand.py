@@ -373,16 +373,19 @@ def _count_points_in_hand(
                     & (q[..., 1].abs() <= y_hi))
             g, n = near.nonzero(as_tuple=True)
             qn, half_w = q[g, n], half_w_g[g]  # (M, 3), (M,)
-            qz, ay = qn[:, 2], qn[:, 1].abs()
+            qy, qz, ay = qn[:, 1], qn[:, 2], qn[:, 1].abs()
+            # the y / z part of every box test does not depend on the back-off: once per chunk
+            boxes_yz = [((x0, x1), (qz >= z0) & (qz <= z1) & (ay >= half_w + y0) & (ay <= half_w + y1))
+                        for (x0, y0, z0), (x1, y1, z1) in left.tolist()]  # each with its mirror image
+            boxes_yz += [((x0, x1), (qy >= y0) & (qy <= y1) & (qz >= z0) & (qz <= z1))
+                         for (x0, y0, z0), (x1, y1, z1) in rigid.tolist()]
+            slab_yz = (qz >= h_lo) & (qz <= h) & (ay < half_w)
             for k, off in enumerate(offsets.tolist()):
                 qx = qn[:, 0] + off
                 inside = torch.zeros(qx.shape, dtype=torch.bool)
-                for (x0, y0, z0), (x1, y1, z1) in left.tolist():  # each with its mirror image
-                    across = (qx >= x0) & (qx <= x1) & (qz >= z0) & (qz <= z1)
-                    inside |= across & (ay >= half_w + y0) & (ay <= half_w + y1)
-                for (bx0, by0, bz0), (bx1, by1, bz1) in rigid.tolist():
-                    inside |= (qx >= bx0) & (qx <= bx1) & (qn[:, 1] >= by0) & (qn[:, 1] <= by1) & (qz >= bz0) & (qz <= bz1)
-                slab = (qx >= base) & (qx <= tip) & (qz >= h_lo) & (qz <= h) & (ay < half_w)
+                for (x0, x1), yz in boxes_yz:
+                    inside |= yz & (qx >= x0) & (qx <= x1)
+                slab = slab_yz & (qx >= base) & (qx <= tip)
                 n_coll[s : s + chunk, k] = torch.bincount(g[inside], minlength=len(Rg)).numpy()
                 n_between[s : s + chunk, k] = torch.bincount(g[slab], minlength=len(Rg)).numpy()
     return n_coll, n_between
