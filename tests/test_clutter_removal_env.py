@@ -257,3 +257,37 @@ def test_evaluate_runs_the_pick_protocol_with_the_hand(box_dir):
                      width=160, height=120)
     summary = evaluate(cfg, progress=False)
     assert summary["success_rate"] == 1.0, summary
+
+
+def test_reset_frees_the_previous_round_and_the_generation_model_before_the_heap_trim(cubes, monkeypatch):
+    """#15 soak: whatever a reset lets go of must be gone when it hands the freed heap back
+    (``release_freed_memory``), else it stays resident for the next round: the previous round's
+    scene, simulation, renderer and bookkeeping, and the new scene's generation model (its
+    MjModel and MjData, ~50 MB on the built-in set), which the env does not keep."""
+    import weakref
+
+    import zerograsp_env.clutter_removal_v0 as crv
+    import zerograsp_env.pick_v0 as pick_v0
+
+    u = cubes.unwrapped
+    cubes.reset(seed=1)
+    cubes.step(_top_down([0.40, 0.12, 0.05]).to_action())
+    old = {name: weakref.ref(obj) for name, obj in
+           [("scene", u.scene), ("sim", u.sim), ("renderer", u._renderer), ("round", u.round),
+            ("execution", u.last_execution)]}
+    generation = []
+
+    def generate(*args, **kwargs):
+        scene = crv.generate_packed.__wrapped__(*args, **kwargs)
+        generation.append(weakref.ref(scene.generation_sim))
+        return scene
+
+    generate.__wrapped__ = crv.generate_packed
+    alive_at_trim = []
+    monkeypatch.setattr(crv, "generate_packed", generate)
+    monkeypatch.setattr(pick_v0, "release_freed_memory",
+                        lambda: alive_at_trim.append(sorted(k for k, r in [*old.items(), *(("generation", g) for g in generation)]
+                                                            if r() is not None)))
+    cubes.reset(seed=2)
+    assert generation and alive_at_trim == [[]]  # one trim, nothing of the old round nor the generation model left
+    assert u.scene.generation_sim is None and u.sim is not None and u.round is not None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 
@@ -176,6 +177,10 @@ class ZeroGraspClutterRemovalEnv(CellEnv):
                 break
         else:
             raise ZeroGraspError(f"10 {self.scene_kind} scenes in a row came out empty; check the objects")
+        # The env needs the scene's assets and poses only: its generation model (MjModel + MjData,
+        # ~50 MB with the cell's meshes) goes now, with the previous round, before the freed heap
+        # is handed back (else it is freed after the trim and stays resident for the round).
+        scene = dataclasses.replace(scene, generation_sim=None)
         self._drop_scene()
         self.scene = scene
         assets = list(scene.assets)
@@ -225,6 +230,13 @@ class ZeroGraspClutterRemovalEnv(CellEnv):
         return self._obs, float(success), self.round.done, False, self._info(rec)
 
     # ------------------------------------------------------------------ helpers
+    def _drop_scene(self) -> None:
+        """Before a new round: drop the previous round's scene, bookkeeping, observation and
+        execution result too, so that their memory is free when
+        :meth:`CellEnv._drop_scene` hands the freed heap back to the system."""
+        self.scene = self.round = self._obs = self.last_execution = None
+        super()._drop_scene()
+
     def _bookkeeping(self) -> ClutterRemovalRound | None:
         return self.round
 

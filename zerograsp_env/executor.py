@@ -178,6 +178,12 @@ class GraspExecutor:
         Deterministic: IK restarts draw from a fixed stream, so the same state and grasp give
         the same motion.
         """
+        try:
+            return self._execute(sim, grasp)
+        finally:  # keep no reference to the simulation: an env frees it (and trims the heap) at reset
+            self._sim = self._res = None
+
+    def _execute(self, sim: CellSimulation, grasp: Grasp) -> ExecutionResult:
         cfg = self.config
         res = ExecutionResult()
         self._sim, self._res = sim, res

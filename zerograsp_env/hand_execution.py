@@ -258,6 +258,12 @@ class FloatingHandExecutor:
 
     def execute(self, sim: FloatingHandSimulation, grasp: Grasp) -> FloatingHandResult:
         """Attempt ``grasp``; raises PhysicsError if physics diverges."""
+        try:
+            return self._execute(sim, grasp)
+        finally:  # keep no reference to the simulation: an env frees it (and trims the heap) at reset
+            self._sim = self._res = None
+
+    def _execute(self, sim: FloatingHandSimulation, grasp: Grasp) -> FloatingHandResult:
         cfg = self.config
         res = FloatingHandResult()
         self._sim, self._res = sim, res
