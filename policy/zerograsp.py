@@ -11,10 +11,10 @@ in; ranked grasps and per-object reconstructions out; nothing else is read):
    with ``num_shape_samples`` also that many shapes with z sampled from the prior;
 3. **decoding**: the best ``grasps_per_object`` grasps per object by graspness x quality
    (:mod:`policy.grasp_decoding`);
-4. **contact refinement** of width and depth on the object's reconstruction, and the contacts'
-   force-closure quality from the reconstructed normals, which multiplies the score (below
-   ``refinement.min_quality``: rejected) (:mod:`policy.contact_refinement`; all off in
-   ``zerograsp-no-refine``);
+4. **contact refinement** of width and depth on the object's reconstruction, then
+   ``extra_depth_m`` deeper along the approach, and the contacts' force-closure quality from
+   the reconstructed normals, which multiplies the score (below ``refinement.min_quality``:
+   rejected) (:mod:`policy.contact_refinement`; all off in ``zerograsp-no-refine``);
 5. **collision detection** of the Panda hand's boxes (:mod:`zerograsp_env.hand`)
    against the reconstruction of every object plus every ``observed_stride``-th observed
    point, and the table plane; fewer than 10 points between the fingers = empty
@@ -249,6 +249,9 @@ class ZeroGraspPolicy:
             for reason in ("empty", "too_wide", "not_antipodal"):
                 reject(ref.reason == reason, reason)
             cand = cand.subset(ref.valid)
+            # deeper than the contacts' mean depth: more of the pads on the object (the
+            # collision back-offs take it back where the hand would meet the table or a neighbour)
+            cand.positions_m = cand.positions_m + cfg.extra_depth_m * cand.rotations[:, :, 0]
         cand.widths_m = np.minimum(cand.widths_m, MAX_OPENING_M)
         refined_out = cand.subset(np.argsort(-cand.scores)[:50]).grasps()
         timings["refine_s"] = time.perf_counter() - t2
@@ -394,8 +397,7 @@ def zerograsp_network_only() -> ZeroGraspPolicy:
     """ZeroGrasp ranked by the network's score alone (graspness x quality): the paper's contact
     refinement of width and depth and the collision check stay, the hand-made factors (contact
     quality from normals, back-off penalty, shape-sample stability) are off."""
-    return _variant("zerograsp-network-only", contact_quality=False, backoff_penalty_per_m=0.0, stability_weight=0.0,
-                    num_shape_samples=0)
+    return _variant("zerograsp-network-only", contact_quality=False, backoff_penalty_per_m=0.0, stability_weight=0.0)
 
 
 def zerograsp_no_refine() -> ZeroGraspPolicy:
@@ -415,4 +417,4 @@ def zerograsp_depth_collision() -> ZeroGraspPolicy:
 
 def octree_unet() -> ZeroGraspPolicy:
     """The same pipeline on the network trained without CVAE, multi-object encoder and occlusion fields."""
-    return _variant("octree-unet", "octree_unet.safetensors", num_shape_samples=0)
+    return _variant("octree-unet", "octree_unet.safetensors")

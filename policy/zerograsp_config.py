@@ -30,8 +30,10 @@ class ZeroGraspConfig:
         refine: Contact-based refinement of width and depth.
         collision: ``"reconstruction"`` (+ subsampled observed points), ``"depth"`` (observed
             points only) or ``"none"``.
-        num_shape_samples: Extra CVAE shape samples for the stability score (0: off; ignored
-            by networks without a CVAE, and unless ``collision="reconstruction"``).
+        num_shape_samples: Extra CVAE shape samples for the stability score (0: off, the
+            default: on the dev rounds 2 samples were level with none, -0.6 GSR points
+            [-2.0, +0.6] over 160 rounds, at 0.1 s a decision; ignored by networks without a
+            CVAE, and unless ``collision="reconstruction"``).
         stability_weight: ``w`` of the stability factor (a hand-made factor, 0 = off).
         max_points_per_object: Observed points per object fed to the network (subsampled).
         min_object_pixels: Smaller masks are ignored.
@@ -39,6 +41,12 @@ class ZeroGraspConfig:
         contact_quality: Multiply the score by the contacts' force-closure quality from the
             reconstructed normals and reject grasps below ``refinement.min_quality`` (a
             hand-made factor beyond the network; off in ``zerograsp-network-only``).
+        extra_depth_m: After the contact refinement, the TCP goes this much deeper along the
+            approach (with ``refine``). The refinement centres the pads on the contacts' mean
+            depth; on a box's rim or a can's lid that leaves only the pads' tips on the object,
+            and such grasps close empty (measured: their pads' true contact normals lie 50-65
+            deg off the closing axis, against 15-25 deg for successes). The collision
+            back-offs take the TCP back where the hand would meet the table or a neighbour.
         min_score: Decoded grasps scoring below this are dropped.
         observed_stride: Every n-th observed point joins the reconstruction as obstacle.
         collision_backoffs_m: TCP offsets back along the approach tried, in order, for a
@@ -66,15 +74,16 @@ class ZeroGraspConfig:
     masks: str = "sim"
     refine: bool = True
     collision: str = "reconstruction"
-    num_shape_samples: int = 2
+    num_shape_samples: int = 0
     stability_weight: float = 0.5
     max_points_per_object: int = 2048
     min_object_pixels: int = 50
     grasps_per_object: int = 64
     contact_quality: bool = True
+    extra_depth_m: float = 0.01
     min_score: float = 0.0
     observed_stride: int = 5
-    collision_backoffs_m: tuple[float, ...] = (0.0, 0.005, 0.01)
+    collision_backoffs_m: tuple[float, ...] = (0.0, 0.005, 0.01, 0.015, 0.02)
     backoff_penalty_per_m: float = 20.0
     depth_voxel_m: float = 0.004
     max_points_in_collision: int = 2

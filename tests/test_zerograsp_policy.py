@@ -135,6 +135,7 @@ def stub_policy(sample_box_surface):
 
     def make(**overrides):
         overrides.setdefault("min_score", 0.01)  # only the four stub grasps (the other points score 0)
+        overrides.setdefault("extra_depth_m", 0.0)  # the refined TCPs as they are (no back-off penalty)
         return ZeroGraspPolicy(dataclasses.replace(ZeroGraspConfig(), **overrides), model=StubNet(sample_box_surface))
 
     return make
@@ -347,3 +348,18 @@ def test_fallback_grasp_closes_across_the_narrow_side_of_the_largest_mask(yaw_de
     np.testing.assert_allclose(g.approach_world, [0.0, 0.0, -1.0])
     assert abs(g.rotation_world[:2, 1] @ short_axis) > 0.99
     np.testing.assert_allclose(g.position_world_m[:2], [0.5, 0.0], atol=0.005)
+
+
+def test_extra_depth_moves_the_refined_tcp_along_the_approach(stub_policy):
+    obs = _obs()
+    args = (obs["rgb"], obs["depth"], K, T_CAM, obs["segmentation"])
+    flat = stub_policy(num_shape_samples=0, collision="none", extra_depth_m=0.0).predict(*args)
+    deep = stub_policy(num_shape_samples=0, collision="none", extra_depth_m=0.012).predict(*args)
+    assert len(flat.grasps) == len(deep.grasps) > 0
+    for a, b in zip(flat.grasps, deep.grasps):
+        np.testing.assert_allclose(b.position_world_m - a.position_world_m, 0.012 * a.approach_world, atol=1e-9)
+        assert b.width_m == pytest.approx(a.width_m)
+    # without refinement the network's TCP stays where it was
+    raw = stub_policy(num_shape_samples=0, collision="none", refine=False, extra_depth_m=0.0).predict(*args)
+    raw_deep = stub_policy(num_shape_samples=0, collision="none", refine=False, extra_depth_m=0.012).predict(*args)
+    np.testing.assert_allclose(raw.grasp_rows, raw_deep.grasp_rows)
