@@ -227,6 +227,12 @@ def test_existing_result_is_reused(serial_run, monkeypatch):
     assert cr._load_matching(out / f"{cr._policy_file_stem(_POLICY)}.json", key) is None
     with pytest.raises(AssertionError, match="reused"):
         cr.clutter_removal(_cfg(out, rounds=3), progress=False)
+    # nor does the same policy with other settings or weights
+    import zerograsp_env.policies as policies
+
+    monkeypatch.setattr(policies, "policy_fingerprint", lambda name: "other-settings")
+    with pytest.raises(AssertionError, match="reused"):
+        cr.clutter_removal(cfg, progress=False)
 
 
 def test_interrupted_run_resumes_from_the_checkpoint(serial_run, tmp_path, monkeypatch):

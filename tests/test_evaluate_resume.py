@@ -60,3 +60,17 @@ def test_a_killed_evaluation_resumes_to_the_uninterrupted_json(tmp_path, monkeyp
     assert policy.seeds == [11 + i for i in range(3) if i not in done]  # only the missing scenes ran
     assert _without_timings(killed) == _without_timings(full)
     assert not partial.exists()
+
+
+def test_checkpoint_lines_of_other_policy_settings_are_not_resumed(tmp_path, monkeypatch):
+    """A checkpoint line carries the policy's fingerprint: after a change of its settings or
+    weights, none of the old scenes is taken over."""
+    import zerograsp_env.policies as policies
+    from zerograsp_env.evaluation.evaluate import EvalConfig, _read_checkpoint, _run_key
+
+    cfg = EvalConfig(policy="geometric", scenes=2)
+    path = tmp_path / "run.partial.jsonl"
+    path.write_text(json.dumps({"key": _run_key(cfg), "scene": 0, "result": {"objects": []}}) + "\n")
+    assert [s for s, _ in _read_checkpoint(path, _run_key(cfg))] == [0]
+    monkeypatch.setattr(policies, "policy_fingerprint", lambda name: "changed")
+    assert _read_checkpoint(path, _run_key(cfg)) == []

@@ -96,3 +96,59 @@ def test_check_policy_name_is_cheap_for_installed_names(monkeypatch):
     monkeypatch.delitem(sys.modules, "policy.zerograsp", raising=False)
     check_policy_name("zerograsp")
     assert "policy.zerograsp" not in sys.modules
+
+
+_CONFIGURED_MODULE = '''
+import dataclasses
+import os
+
+from zerograsp_env.policies import PolicyOutput
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    weights: str
+    depth_m: float = 0.01
+
+
+class Configured:
+    name = "configured"
+
+    def __init__(self):
+        self.config = Settings(os.environ["CONFIGURED_WEIGHTS"], float(os.environ.get("CONFIGURED_DEPTH", 0.01)))
+
+    def reset(self, seed=None):
+        pass
+
+    def act(self, obs):
+        return PolicyOutput(None)
+'''
+
+
+def test_fingerprint_follows_the_settings_and_the_weights_content(tmp_path, monkeypatch):
+    from zerograsp_env.policies import policy_fingerprint
+
+    (tmp_path / "configured_policy.py").write_text(_CONFIGURED_MODULE)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    a, b = tmp_path / "a.bin", tmp_path / "b.bin"
+    a.write_bytes(b"weights-1")
+    b.write_bytes(b"weights-1")
+    spec = "configured_policy:Configured"
+    monkeypatch.setenv("CONFIGURED_WEIGHTS", str(a))
+    first = policy_fingerprint(spec)
+    assert first is not None and first == policy_fingerprint(spec)
+    monkeypatch.setenv("CONFIGURED_WEIGHTS", str(b))  # the same weights elsewhere
+    assert policy_fingerprint(spec) == first
+    b.write_bytes(b"weights-2")  # other weights
+    assert policy_fingerprint(spec) != first
+    monkeypatch.setenv("CONFIGURED_WEIGHTS", str(a))
+    monkeypatch.setenv("CONFIGURED_DEPTH", "0.02")  # another setting
+    assert policy_fingerprint(spec) != first
+    assert policy_fingerprint("policy.zerograsp:zerograsp") != policy_fingerprint("policy.zerograsp:zerograsp_network_only")
+    sys.modules.pop("configured_policy", None)
+
+
+def test_a_policy_without_a_config_has_no_fingerprint(user_package):
+    from zerograsp_env.policies import policy_fingerprint
+
+    assert policy_fingerprint("user_policies:StillPolicy") is None

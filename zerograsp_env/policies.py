@@ -19,7 +19,11 @@ anything, ``module:attribute`` (``my_package.my_module:MyPolicy``) names one dir
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import importlib
+import json
+import os
 import time
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
@@ -42,6 +46,7 @@ __all__ = [
     "fallback_grasp",
     "is_privileged",
     "make_policy",
+    "policy_fingerprint",
     "policy_names",
 ]
 
@@ -186,6 +191,35 @@ def make_policy(name: str) -> Policy:
         raise ZeroGraspError(f"policy {name!r}: {factory!r}() returned {type(policy).__name__}, "
                              "which lacks name / reset / act")
     return policy
+
+
+def _settings_json(value):
+    """``value`` (a dataclass as a dict) with every path of an existing file replaced by the
+    file's sha256, so a fingerprint follows the weights a policy loads, not where they lie."""
+    if isinstance(value, dict):
+        return {k: _settings_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_settings_json(v) for v in value]
+    if isinstance(value, str) and os.path.isfile(value):
+        with open(value, "rb") as f:
+            return "sha256:" + hashlib.file_digest(f, "sha256").hexdigest()
+    return value if value is None or isinstance(value, (bool, int, float, str)) else repr(value)
+
+
+def policy_fingerprint(name: str) -> str | None:
+    """Short hash of what policy ``name`` is set to: its dataclass ``config`` (defaults included;
+    weight files by content). Saved results carry it, so results of a policy whose settings or
+    weights changed are not reused. None for a policy without a dataclass ``config``.
+
+    Raises:
+        ZeroGraspError: As :func:`make_policy`.
+    """
+    config = getattr(make_policy(name), "config", None)
+    if config is None or not dataclasses.is_dataclass(config):
+        return None
+    settings = {"type": f"{type(config).__module__}.{type(config).__qualname__}",
+                "config": _settings_json(dataclasses.asdict(config))}
+    return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def is_privileged(policy: Policy) -> bool:

@@ -16,7 +16,8 @@ reseeded every round) between rounds, so the results do not depend on ``--worker
 (also ``python -m zerograsp_env.evaluation.clutter_removal``).
 
 Outputs under ``--out``: ``<policy>.json`` per policy (:func:`summarize_rounds`, with the
-``config`` it was run with; an existing file with the same config is reused unless ``--force``;
+``config`` it was run with, the policy's settings and weights fingerprint included; an
+existing file with the same config is reused unless ``--force``;
 while a policy runs, its finished rounds are kept in ``<policy>.partial.json`` so an interrupted
 run resumes where it stopped), ``clutter_removal.json`` (every policy and the pairwise tests),
 ``clutter_removal.md`` (the measured table beside GIGA's published Table I) and
@@ -515,8 +516,11 @@ def summarize_rounds(records: list[dict], seeds=None) -> dict:
 
 # ------------------------------------------------------------------- running
 def _run_key(cfg: ClutterRemovalConfig, policy: str, weights_sha256: str | None) -> dict:
-    """What a policy's result depends on (JSON-normalised, so a loaded file compares equal);
+    """What a policy's result depends on (JSON-normalised, so a loaded file compares equal),
+    the policy's settings and weights included (:func:`~zerograsp_env.policies.policy_fingerprint`);
     not workers, backend, address, out or force, which do not change the results."""
+    from zerograsp_env.policies import policy_fingerprint
+
     key = {
         "format": _FORMAT,
         "policy": policy,
@@ -532,6 +536,7 @@ def _run_key(cfg: ClutterRemovalConfig, policy: str, weights_sha256: str | None)
         "round_seed": f"seed * {ROUND_SEED_STRIDE} + round",
         "threads": cfg.threads,
         "vgn_weights_sha256": weights_sha256,
+        "policy_settings": policy_fingerprint(policy),
     }
     return json.loads(json.dumps(key))
 

@@ -327,8 +327,13 @@ def evaluate(cfg: EvalConfig, workers: int | None = None, record: str | None = N
 
 def run_settings(cfg: EvalConfig) -> dict:
     """Everything that decides a run's results, JSON-normalised (``workers`` does not: a loaded
-    file compares equal)."""
-    return json.loads(json.dumps({k: v for k, v in dataclasses.asdict(cfg).items() if k != "workers"}))
+    file compares equal), with the policy's settings and weights
+    (:func:`~zerograsp_env.policies.policy_fingerprint`)."""
+    from zerograsp_env.policies import policy_fingerprint
+
+    settings = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "workers"}
+    settings["policy_settings"] = policy_fingerprint(cfg.policy)
+    return json.loads(json.dumps(settings))
 
 
 def _run_key(cfg: EvalConfig) -> str:
