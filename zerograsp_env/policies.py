@@ -201,8 +201,11 @@ def _settings_json(value):
     if isinstance(value, (list, tuple)):
         return [_settings_json(v) for v in value]
     if isinstance(value, str) and os.path.isfile(value):
+        digest = hashlib.sha256()
         with open(value, "rb") as f:
-            return "sha256:" + hashlib.file_digest(f, "sha256").hexdigest()
+            for block in iter(lambda: f.read(1 << 20), b""):
+                digest.update(block)
+        return "sha256:" + digest.hexdigest()
     return value if value is None or isinstance(value, (bool, int, float, str)) else repr(value)
 
 
