@@ -14,7 +14,7 @@ import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["CACHE_ENV_VAR", "atomic_write_bytes", "cache_dir", "cache_root", "content_hash"]
+__all__ = ["CACHE_ENV_VAR", "atomic_write_bytes", "cache_dir", "cache_root", "content_hash", "file_sha256"]
 
 #: The environment variable that names the cache root (inherited by worker processes).
 CACHE_ENV_VAR = "ZEROGRASP_CACHE"
@@ -68,6 +68,15 @@ def content_hash(*parts: bytes | str | float | int) -> str:
         h.update(len(data).to_bytes(8, "little"))
         h.update(data)
     return h.hexdigest()[:24]
+
+
+def file_sha256(path: str | Path) -> str:
+    """SHA-256 hex digest of a file's bytes (read in 1 MiB blocks)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:

@@ -31,6 +31,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from .cache import file_sha256
 from .camera import depth_to_points_world
 from .errors import ZeroGraspError
 from .grasp import Grasp
@@ -201,11 +202,7 @@ def _settings_json(value):
     if isinstance(value, (list, tuple)):
         return [_settings_json(v) for v in value]
     if isinstance(value, str) and os.path.isfile(value):
-        digest = hashlib.sha256()
-        with open(value, "rb") as f:
-            for block in iter(lambda: f.read(1 << 20), b""):
-                digest.update(block)
-        return "sha256:" + digest.hexdigest()
+        return "sha256:" + file_sha256(value)
     return value if value is None or isinstance(value, (bool, int, float, str)) else repr(value)
 
 

@@ -50,6 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
+from zerograsp_env.cache import file_sha256
 from zerograsp_env.cli import CliError, command, command_line, config_from_args, config_parser
 from zerograsp_env.errors import ZeroGraspError
 
@@ -251,14 +252,6 @@ def _vgn_weights_file() -> Path:
     return resolve_weights_path(None)
 
 
-def _file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def _apply_vgn_weights(cfg: ClutterRemovalConfig) -> None:
     """``--vgn-weights``: set the environment variable (inherited by spawned workers)."""
     if cfg.vgn_weights is not None:
@@ -290,7 +283,7 @@ def check_policies(cfg: ClutterRemovalConfig) -> dict[str, str | None]:
                                  f"--vgn-weights PATH or set {VGN_WEIGHTS_ENV_VAR})")
     weights: dict[str, str | None] = {}
     for name in cfg.policies:
-        weights[name] = _file_sha256(_vgn_weights_file()) if _needs_vgn_weights(name) else None
+        weights[name] = file_sha256(_vgn_weights_file()) if _needs_vgn_weights(name) else None
     return weights
 
 
