@@ -43,7 +43,7 @@ def scene_from_arrays(rgb: np.ndarray, depth_m: np.ndarray, masks: np.ndarray, i
         rng: Generator of the subsampling (one draw per subsampled object, in label order).
 
     Returns:
-        ``{"depth", "segmentation", "intrinsics", "objects": [{"label", "partial_points" (P, 3),
+        ``{"rgb", "depth", "segmentation", "intrinsics", "objects": [{"label", "partial_points" (P, 3),
         "partial_colors" (P, 3) in [0, 1]}, ...]}``, points in the camera frame [m].
     """
     depth = np.asarray(depth_m, dtype=np.float32)
@@ -60,4 +60,4 @@ def scene_from_arrays(rgb: np.ndarray, depth_m: np.ndarray, masks: np.ndarray, i
             sel = np.sort(rng.choice(len(pts), max_points, replace=False))
             pts, cols = pts[sel], cols[sel]
         objects.append({"label": int(label), "partial_points": pts.astype(np.float32), "partial_colors": cols})
-    return {"depth": depth, "segmentation": seg, "intrinsics": K, "objects": objects}
+    return {"rgb": np.asarray(rgb), "depth": depth, "segmentation": seg, "intrinsics": K, "objects": objects}

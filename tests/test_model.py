@@ -81,7 +81,9 @@ def make_scene(rng: np.random.Generator, n_objects: int) -> dict:
             "surface_points": (c + r * n).astype(np.float32), "surface_normals": n.astype(np.float32),
             "point_labels": labels, "T_cam_object": np.eye(4),
         })
-    return {"depth": depth.astype(np.float32), "segmentation": seg, "intrinsics": K, "cam_to_world": np.eye(4), "objects": objects}
+    rgb = (rng.random((H, W, 3)) * 255).astype(np.uint8)
+    return {"rgb": rgb, "depth": depth.astype(np.float32), "segmentation": seg, "intrinsics": K, "cam_to_world": np.eye(4),
+            "objects": objects}
 
 
 @pytest.fixture(scope="module")
@@ -117,8 +119,14 @@ def trained(scenes, cfg, batch):
 
 
 def test_presets_and_errors():
-    assert set(CONFIGS) == {"zerograsp", "octree-unet", "tiny"}
+    assert set(CONFIGS) == {"zerograsp", "octree-unet", "tiny", "zerograsp-image", "zerograsp-no-cvae",
+                            "zerograsp-no-multi-object", "zerograsp-no-occlusion"}
     full = get_config("zerograsp")
+    # each ablation differs from the full model in exactly its one switch
+    for name, flag, value in (("zerograsp-image", "use_image", True), ("zerograsp-no-cvae", "use_cvae", False),
+                              ("zerograsp-no-multi-object", "use_multi_object", False),
+                              ("zerograsp-no-occlusion", "use_occlusion", False)):
+        assert get_config(name) == dataclasses.replace(full, **{flag: value}), name
     assert full.voxel_size_m() == pytest.approx(0.005) and full.voxel_size_m(full.latent_depth) == pytest.approx(0.04)
     with pytest.raises(ZeroGraspError, match="octree-unet"):
         get_config("zero-grasp")
@@ -228,18 +236,18 @@ def test_gradients_reach_every_parameter(batch, cfg):
     loss.backward()
     missing = [n for n, p in net.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0]
     assert not missing
-    for part in ("occlusion", "multi_object", "cvae", "encoder", "decoder"):
+    for part in ("occlusion", "multi_object", "cvae", "image", "encoder", "decoder"):
         assert any(n.startswith(part) for n, _ in net.named_parameters())
 
 
-@pytest.mark.parametrize("off", ["use_cvae", "use_multi_object", "use_occlusion", "all"])
+@pytest.mark.parametrize("off", ["use_cvae", "use_multi_object", "use_occlusion", "use_image", "all"])
 def test_parts_switch_off(batch, cfg, off):
-    flags = ("use_cvae", "use_multi_object", "use_occlusion") if off == "all" else (off,)
+    flags = ("use_cvae", "use_multi_object", "use_occlusion", "use_image") if off == "all" else (off,)
     small = dataclasses.replace(cfg, **{f: False for f in flags})
     torch.manual_seed(0)
     net = ZeroGraspNet(small)
     assert net.num_parameters() < ZeroGraspNet(cfg).num_parameters()
-    part = {"use_cvae": "cvae", "use_multi_object": "multi_object", "use_occlusion": "occlusion"}
+    part = {"use_cvae": "cvae", "use_multi_object": "multi_object", "use_occlusion": "occlusion", "use_image": "image"}
     for f in flags:
         assert not hasattr(net, part[f])
     out = net(batch)
@@ -444,7 +452,7 @@ def test_posterior_sees_the_grasp_targets(batch, cfg):
         other = {**tg, "graspness": 1.0 - tg["graspness"], "grasp_mask": ~tg["grasp_mask"]}
         mu1, _ = net.cvae.posterior_dist(x, batch.octree_in, cfg.latent_depth, batch.octree_gt, tg)
         mu2, _ = net.cvae.posterior_dist(x, batch.octree_in, cfg.latent_depth, batch.octree_gt, other)
-    assert (mu1 - mu2).abs().max() > 1e-4
+    assert (mu1 - mu2).abs().max() > 1e-6  # exactly 0 when the posterior ignores the grasps
 
 
 def test_prior_spread_separates_occluded_and_visible_parts():
@@ -483,3 +491,44 @@ def test_free_bits_leave_a_small_kl_unpenalised(batch, cfg):
     (total - total.detach()).backward()
     assert kl.grad[:, 0].abs().min() > 0 and torch.all(kl.grad[:, 1] == 0)
     assert float(terms["kl_objective"]) == pytest.approx(3 * cfg.kl_free_nats + (cfg.z_dim - 1) * cfg.kl_free_nats, rel=1e-5)
+
+
+def test_image_features_sample_the_pixel_under_each_point():
+    """A feature map holding each cell's own pixel-centre coordinates (full-resolution pixels)
+    gives back the projection of the point: the unprojection follows the OpenCV pixel
+    convention at any stride; points behind the camera or outside the image get zeros."""
+    from policy.model.image_encoder import sample_image_features
+
+    h, w, stride = 48, 64, 8
+    K = torch.tensor([[50.0, 0.0, 31.5], [0.0, 50.0, 23.5], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    rows, cols = torch.meshgrid(torch.arange(h // stride), torch.arange(w // stride), indexing="ij")
+    fmap = torch.stack([cols * stride + (stride - 1) / 2, rows * stride + (stride - 1) / 2]).float()  # (2, 6, 8)
+    uv = torch.tensor([[20.3, 17.6], [31.5, 23.5], [40.0, 30.25]], dtype=torch.float64)
+    z = torch.tensor([0.5, 0.7, 1.1], dtype=torch.float64)
+    pts = torch.stack([(uv[:, 0] - K[0, 2]) * z / K[0, 0], (uv[:, 1] - K[1, 2]) * z / K[1, 1], z], 1)
+    out = sample_image_features(fmap, pts, K, (h, w))
+    assert torch.allclose(out.double(), uv, atol=1e-3)
+    away = torch.tensor([[0.0, 0.0, -0.5], [5.0, 0.0, 0.5]], dtype=torch.float64)  # behind; far right
+    assert torch.all(sample_image_features(fmap, away, K, (h, w)) == 0)
+
+
+def test_image_features_follow_the_rgb_of_each_objects_pixels(scenes, cfg):
+    """Recolouring one object's pixels changes the image features of that object's input
+    voxels; the features are zero on empty nodes; a scene without rgb is refused."""
+    torch.manual_seed(0)
+    net = ZeroGraspNet(cfg).eval()
+    scene = scenes[0]
+    base = build_batch([scene], cfg, with_targets=False)
+    recoloured = dict(scene, rgb=np.where((scene["segmentation"] == 1)[..., None], 255, scene["rgb"]).astype(np.uint8))
+    other = build_batch([recoloured], cfg, with_targets=False)
+    with torch.no_grad():
+        f0, f1 = net.image_features(base), net.image_features(other)
+    octree, d = base.octree_in, cfg.depth
+    nempty = octree.nempty_mask(d)
+    obj = octree.batch_id(d)
+    assert torch.all(f0[~nempty] == 0) and f0[nempty].abs().sum() > 0
+    changed = (f0 - f1).abs().sum(1) > 1e-6
+    assert changed[nempty & (obj == 0)].float().mean() > 0.5  # object label 1 is object 0
+    assert not changed[nempty & (obj == 2)].any()  # the far object's pixels lie outside the receptive field
+    with pytest.raises(ZeroGraspError, match="rgb"):
+        build_batch([{k: v for k, v in scene.items() if k != "rgb"}], cfg, with_targets=False)

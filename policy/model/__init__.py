@@ -2,7 +2,7 @@
 
 Layers, each importing only those below it:
 ``config`` -> ``grasp_bins`` (binned heads, in-plane angle) -> ``octree_input`` (per-object
-octrees, targets) -> ``occlusion`` / ``multi_object`` / ``cvae`` (blocks) -> ``network``
+octrees, targets) -> ``occlusion`` / ``multi_object`` / ``cvae`` / ``image_encoder`` (blocks) -> ``network``
 (:class:`ZeroGraspNet`) ; ``losses`` (needs ``config`` and ``grasp_bins``).
 
 Typical use::
@@ -16,6 +16,7 @@ Typical use::
 
 from .config import CONFIGS, ModelConfig, config_names, get_config
 from .cvae import OctreeCVAE, kl_divergence, reparameterize
+from .image_encoder import ImageEncoder, sample_image_features
 from .losses import kl_weight_at, zerograsp_loss
 from .multi_object import MultiObjectEncoder, RotaryEmbedding3d
 from .network import PREDICTED_FIELDS, Z_SOURCES, OctreeDecoder, OctreeEncoder, ZeroGraspNet
@@ -31,6 +32,7 @@ from .octree_input import (
 __all__ = [
     "PREDICTED_FIELDS",
     "CONFIGS",
+    "ImageEncoder",
     "Z_SOURCES",
     "ModelConfig",
     "MultiObjectEncoder",
@@ -52,5 +54,6 @@ __all__ = [
     "occlusion_fields",
     "occlusion_flags",
     "reparameterize",
+    "sample_image_features",
     "zerograsp_loss",
 ]

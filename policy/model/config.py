@@ -7,6 +7,10 @@ the presets here are sized for 2 CPU cores (see ``../shared/REFERENCE.md``):
   object-centric 0.32 m cube, finest level 6 (5 mm voxels), latent level 3 (40 mm nodes).
 * ``octree-unet``: the same octree U-Net with every ZeroGrasp part switched off (the
   baseline of the paper's real-robot comparison).
+* ``zerograsp-image``: ``zerograsp`` plus the image encoder (a small CNN trained end to end,
+  its features unprojected into the input octree, :mod:`policy.model.image_encoder`).
+* ``zerograsp-no-cvae`` / ``zerograsp-no-multi-object`` / ``zerograsp-no-occlusion``: the
+  paper's network ablations, ``zerograsp`` with one part switched off.
 * ``tiny``: every part on, much smaller (finest level 5, latent level 2): unit tests.
 
 A checkpoint stores ``dataclasses.asdict(config)``; ``ModelConfig(**d)`` rebuilds it.
@@ -51,6 +55,10 @@ class ModelConfig:
         occlusion_channels: Channels of the first two Conv3d layers.
         occlusion_margin_m: A block is occluded if it lies deeper than the observed depth plus
             this margin [m] (one 5 mm block: tolerates depth noise on the visible surface).
+        use_image: Image features: :class:`policy.model.image_encoder.ImageEncoder` on the RGB
+            image, sampled at each input voxel's mean point and appended to its input feature.
+        image_channels: Channels of the image encoder's three stride-2 convolutions.
+        image_dim: Image feature size per input voxel (the paper's D).
         target_channels: Channels of the posterior's ground-truth octree encoder per level, from
             ``latent_depth`` to ``depth``.
         kl_weight: Weight of the KL term (0.5, paper), annealed linearly from 0 over
@@ -93,6 +101,10 @@ class ModelConfig:
     occlusion_dim: int = 32
     occlusion_channels: tuple[int, ...] = (8, 16)
     occlusion_margin_m: float = 0.005
+    # image features
+    use_image: bool = False
+    image_channels: tuple[int, ...] = (16, 32, 32)
+    image_dim: int = 16
     # loss
     kl_weight: float = 0.5
     kl_anneal_steps: int = 500
@@ -118,7 +130,7 @@ class ModelConfig:
         if not 1 <= self.latent_depth < self.depth:
             raise ZeroGraspError(f"latent_depth must be in [1, depth={self.depth}), found {self.latent_depth}")
         # tuples survive a round trip through a checkpoint as lists: normalise
-        for name in ("channels", "target_channels", "occlusion_channels"):
+        for name in ("channels", "target_channels", "occlusion_channels", "image_channels"):
             object.__setattr__(self, name, tuple(int(c) for c in getattr(self, name)))
         if len(self.channels) != levels:
             raise ZeroGraspError(f"channels: expected {levels} values (levels {self.latent_depth}..{self.depth}), found {self.channels}")
@@ -126,6 +138,8 @@ class ModelConfig:
             raise ZeroGraspError(f"target_channels: expected {levels} values, found {self.target_channels}")
         if len(self.occlusion_channels) != 2:
             raise ZeroGraspError(f"occlusion_channels: expected 2 values, found {self.occlusion_channels}")
+        if len(self.image_channels) != 3 or self.image_dim < 1:
+            raise ZeroGraspError(f"image_channels: expected 3 values and image_dim >= 1, found {self.image_channels}, {self.image_dim}")
         if self.kl_cycle_steps and self.kl_cycle_steps < self.kl_anneal_steps:
             raise ZeroGraspError(f"kl_cycle_steps ({self.kl_cycle_steps}) must be 0 or >= kl_anneal_steps ({self.kl_anneal_steps})")
         for name in ("quality_bins", "angle_bins", "width_bins", "depth_bins"):
@@ -163,11 +177,16 @@ _ZEROGRASP = ModelConfig()
 CONFIGS: dict[str, ModelConfig] = {
     "zerograsp": _ZEROGRASP,
     "octree-unet": dataclasses.replace(_ZEROGRASP, use_cvae=False, use_multi_object=False, use_occlusion=False),
+    "zerograsp-image": dataclasses.replace(_ZEROGRASP, use_image=True),
+    "zerograsp-no-cvae": dataclasses.replace(_ZEROGRASP, use_cvae=False),
+    "zerograsp-no-multi-object": dataclasses.replace(_ZEROGRASP, use_multi_object=False),
+    "zerograsp-no-occlusion": dataclasses.replace(_ZEROGRASP, use_occlusion=False),
     "tiny": ModelConfig(
         depth=5, latent_depth=2, channels=(32, 16, 8, 8), head_hidden=16, normal_knn=8,
         z_dim=4, target_channels=(8, 8, 4, 4), num_transformer_blocks=1, heads=2,
         rope_min_wavelength_m=0.08, occlusion_blocks=4, occlusion_dim=8, occlusion_channels=(4, 8),
-        occlusion_margin_m=0.01, kl_anneal_steps=10, kl_cycle_steps=20,
+        occlusion_margin_m=0.01, kl_anneal_steps=10, kl_cycle_steps=20, use_image=True, image_channels=(4, 8, 8),
+        image_dim=4,
     ),
 }
 

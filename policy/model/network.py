@@ -2,7 +2,8 @@
 
 ::
 
-    input octree (level D, "NLF" 9 ch) --OctreeEncoder--> latent (level L, full grid, C ch)
+    input octree (level D, "NLF" 9 ch [+ image features, use_image])
+        --OctreeEncoder--> latent (level L, full grid, C ch)
         [+ 3D occlusion fields -> OcclusionEncoder, concat, Linear -> C]      use_occlusion
         [-> MultiObjectEncoder over every object of a scene (3-D RoPE)]        use_multi_object
         [+ z ~ posterior (training) / prior (inference), concat, Linear -> C]  use_cvae
@@ -39,6 +40,7 @@ from zerograsp_env.errors import ZeroGraspError
 from .config import ModelConfig
 from .cvae import OctreeCVAE, kl_divergence, reparameterize
 from .grasp_bins import bin_centers, closing_from_angle, expected_value
+from .image_encoder import ImageEncoder, sample_image_features
 from .multi_object import MultiObjectEncoder
 from .occlusion import OcclusionEncoder, occlusion_fields
 from .octree_conv import use_gather_convs
@@ -158,7 +160,9 @@ class ZeroGraspNet(nn.Module):
         super().__init__()
         self.config = config
         c = config.channel(config.latent_depth)
-        self.encoder = OctreeEncoder(config, INPUT_CHANNELS)
+        self.encoder = OctreeEncoder(config, INPUT_CHANNELS + (config.image_dim if config.use_image else 0))
+        if config.use_image:
+            self.image = ImageEncoder(config.image_channels, config.image_dim)
         if config.use_occlusion:
             self.occlusion = OcclusionEncoder(config.occlusion_channels, config.occlusion_dim)
             self.occlusion_fuse = nn.Linear(c + config.occlusion_dim, c)
@@ -187,6 +191,26 @@ class ZeroGraspNet(nn.Module):
                                         im.segmentation, im.intrinsics, b, cfg.occlusion_margin_m)
         return out
 
+    def image_features(self, batch: OctreeBatch) -> torch.Tensor:
+        """(nnum[depth], image_dim) image features of every finest input node: the image
+        encoder's map sampled at the projection of the node's mean observed point (zeros on
+        empty nodes). Needs every scene's ``rgb``."""
+        cfg, octree, d = self.config, batch.octree_in, self.config.depth
+        if any(im.rgb is None for im in batch.images):
+            raise ZeroGraspError("the model uses image features (use_image) but a scene of the batch has no rgb")
+        # camera-frame mean point of every non-empty finest node (octree units [0, 2^d])
+        b = octree.batch_id(d, nempty=True).long()
+        points = batch.centers_m[b] + batch.half_size_m * (octree.points[d].to(batch.centers_m.dtype) * 2.0 ** (1 - d) - 1.0)
+        scene = batch.scene_index[b]
+        out = points.new_zeros(points.shape[0], cfg.image_dim)
+        sizes = {tuple(im.rgb.shape) for im in batch.images}
+        maps = self.image(torch.stack([im.rgb for im in batch.images])) if len(sizes) == 1 else None
+        for s, im in enumerate(batch.images):
+            sel = torch.nonzero(scene == s)[:, 0]
+            fmap = maps[s] if maps is not None else self.image(im.rgb[None])[0]
+            out = out.index_copy(0, sel, sample_image_features(fmap, points[sel], im.intrinsics, tuple(im.rgb.shape[1:])))
+        return ocnn.nn.octree_pad(out, octree, d)
+
     def encode(self, batch: OctreeBatch) -> dict:
         """The z-independent part of :meth:`forward`: encoder, occlusion fields, multi-object
         encoder. Returns ``latent`` (N_L, C), ``convs`` (encoder features per level),
@@ -195,7 +219,10 @@ class ZeroGraspNet(nn.Module):
         cfg = self.config
         lat, fin = cfg.latent_depth, cfg.depth
         octree_in = batch.octree_in
-        convs = self.encoder(octree_in.get_input_feature(INPUT_FEATURE, nempty=False), octree_in, fin)
+        feature = octree_in.get_input_feature(INPUT_FEATURE, nempty=False)
+        if cfg.use_image:
+            feature = torch.cat([feature, self.image_features(batch)], 1)
+        convs = self.encoder(feature, octree_in, fin)
         x = convs[lat]  # (N_L, C), N_L = O * 8**L
         pos, obj = node_centers_m(octree_in, lat, batch.centers_m, batch.half_size_m)
         enc = {}

@@ -75,17 +75,24 @@ _LIMIT = 0.999
 
 @dataclass
 class SceneImage:
-    """The image-level inputs of one scene (for the 3D occlusion fields).
+    """The image-level inputs of one scene (3D occlusion fields, image features).
 
     Attributes:
         depth_m: (H, W) float32 z-depth [m], 0 where unknown.
         segmentation: (H, W) int64 instance labels (0 = background / table).
         intrinsics: (3, 3) float64 camera matrix K.
+        rgb: (3, H, W) float32 colour in [0, 1], or None when the scene dict had no ``rgb``.
     """
 
     depth_m: torch.Tensor
     segmentation: torch.Tensor
     intrinsics: torch.Tensor
+    rgb: torch.Tensor | None = None
+
+    def to(self, device) -> SceneImage:
+        """The image on ``device``."""
+        return SceneImage(self.depth_m.to(device), self.segmentation.to(device), self.intrinsics.to(device),
+                          None if self.rgb is None else self.rgb.to(device))
 
 
 @dataclass
@@ -141,7 +148,7 @@ class OctreeBatch:
             self.octree_in.to(device), None if self.octree_gt is None else self.octree_gt.to(device),
             None if self.targets is None else mv(self.targets), self.centers_m.to(device),
             self.labels.to(device), self.scene_index.to(device),
-            [SceneImage(im.depth_m.to(device), im.segmentation.to(device), im.intrinsics.to(device)) for im in self.images],
+            [im.to(device) for im in self.images],
             list(self.object_ids), self.half_size_m,
         )
 
@@ -313,7 +320,8 @@ def build_batch(scenes: Sequence[dict], config: ModelConfig, with_targets: bool 
 
     Args:
         scenes: Items of :class:`policy.data.dataset.GraspSceneDataset` (or dicts with at least
-            ``depth`` (H, W) [m], ``segmentation`` (H, W), ``intrinsics`` (3, 3) and ``objects``,
+            ``depth`` (H, W) [m], ``segmentation`` (H, W), ``intrinsics`` (3, 3), ``rgb``
+            (H, W, 3) uint8 (needed by ``config.use_image``) and ``objects``,
             each with ``partial_points`` (P, 3) [m], ``label`` and optionally ``partial_colors``,
             ``object_id``; with targets also ``surface_points``, ``surface_normals`` and
             ``point_labels``).
@@ -329,8 +337,16 @@ def build_batch(scenes: Sequence[dict], config: ModelConfig, with_targets: bool 
         seg = np.asarray(scene["segmentation"])
         if seg.shape != depth.shape:
             raise ValueError(f"segmentation: expected shape {depth.shape}, found {seg.shape}")
+        rgb = scene.get("rgb")
+        if rgb is not None:
+            rgb = np.asarray(rgb)
+            if rgb.shape != depth.shape + (3,):
+                raise ValueError(f"rgb: expected shape {depth.shape + (3,)}, found {rgb.shape}")
+            rgb = torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1), dtype=np.float32) / 255.0)
+        elif config.use_image:
+            raise ZeroGraspError("the model uses image features (use_image) but a scene dict has no 'rgb'")
         images.append(SceneImage(torch.from_numpy(depth), torch.from_numpy(seg.astype(np.int64)),
-                                 torch.as_tensor(np.asarray(scene["intrinsics"], dtype=np.float64))))
+                                 torch.as_tensor(np.asarray(scene["intrinsics"], dtype=np.float64)), rgb))
         for obj in scene["objects"]:
             c = object_center_m(obj["partial_points"])
             octs_in.append(build_input_octree(obj["partial_points"], obj.get("partial_colors"), c, config))
