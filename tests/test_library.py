@@ -149,7 +149,7 @@ def test_asset_one_per_family(library):
     config = ObjectLoadConfig(coacd_threshold=0.1, coacd_max_concavity_m=1.0)  # fast: no fine pass
     lo, hi = library.config.density_range_kg_m3
     for family in FAMILIES:
-        oid = f"{family}_0000"
+        oid = f"{family}_0001"  # index 1: CoACD takes 50 s on mug_0000, 5 s on mug_0001
         asset = library.asset(oid, config)
         assert asset.name == oid and asset.source == f"library:{oid}"
         assert 1 <= len(asset.hulls_m) <= config.max_convex_hulls
