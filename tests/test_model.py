@@ -209,6 +209,29 @@ def test_estimated_normals_face_the_camera():
     assert torch.allclose(n, expected.expand_as(n), atol=1e-3)
 
 
+def test_closed_form_smallest_eigenvectors_match_lapack():
+    """Random covariances, flat (plane-like) ones, a repeated smallest eigenvalue, an isotropic
+    and an all-zero matrix: the closed form agrees with eigh up to sign wherever the
+    eigenvector is unique, and returns a unit eigenvector of the smallest eigenvalue everywhere."""
+    from policy.model.octree_input import smallest_eigenvectors
+
+    rng = np.random.default_rng(3)
+    q, _ = np.linalg.qr(rng.normal(size=(500, 3, 3)))
+    lam = np.sort(rng.uniform(0, 1, (500, 3)), 1) * rng.uniform(1e-8, 1.0, (500, 1))
+    lam[:100, 0] = 1e-6 * lam[:100, 1]  # flat neighbourhoods (the usual case)
+    lam[100:110, 1] = lam[100:110, 0]  # repeated smallest eigenvalue: any vector of a plane
+    cov = np.einsum("pij,pj,pkj->pik", q, lam, q)
+    cov = np.concatenate([cov, [np.eye(3) * 2e-5, np.zeros((3, 3))]])
+    v = smallest_eigenvectors(cov)
+    assert np.allclose(np.linalg.norm(v, axis=1), 1.0)
+    ref = np.linalg.eigh(cov)[1][..., 0]
+    unique = np.r_[np.ones(100, bool), np.zeros(10, bool), np.ones(390, bool), False, False]
+    assert np.all(np.abs(np.einsum("pi,pi->p", v, ref))[unique] > 1 - 1e-6)
+    smallest = np.linalg.eigvalsh(cov)[:, 0]
+    residual = np.einsum("pij,pj->pi", cov, v) - smallest[:, None] * v
+    assert np.all(np.linalg.norm(residual, axis=1) <= 1e-6 * np.abs(cov).max(axis=(1, 2)) + 1e-15)
+
+
 def test_output_shapes(batch, cfg):
     torch.manual_seed(0)
     net = ZeroGraspNet(cfg).train()
