@@ -82,7 +82,7 @@ class SceneImage:
         depth_m: (H, W) float32 z-depth [m], 0 where unknown.
         segmentation: (H, W) int64 instance labels (0 = background / table).
         intrinsics: (3, 3) float64 camera matrix K.
-        rgb: (3, H, W) float32 colour in [0, 1], or None when the scene dict had no ``rgb``.
+        rgb: (3, H, W) float32 colour in [0, 1] for a model with ``use_image``, else None.
     """
 
     depth_m: torch.Tensor
@@ -373,14 +373,14 @@ def build_batch(scenes: Sequence[dict], config: ModelConfig, with_targets: bool 
         seg = np.asarray(scene["segmentation"])
         if seg.shape != depth.shape:
             raise ValueError(f"segmentation: expected shape {depth.shape}, found {seg.shape}")
-        rgb = scene.get("rgb")
-        if rgb is not None:
-            rgb = np.asarray(rgb)
+        rgb = None
+        if config.use_image:  # the image is converted only for a model that reads it
+            if scene.get("rgb") is None:
+                raise ZeroGraspError("the model uses image features (use_image) but a scene dict has no 'rgb'")
+            rgb = np.asarray(scene["rgb"])
             if rgb.shape != depth.shape + (3,):
                 raise ValueError(f"rgb: expected shape {depth.shape + (3,)}, found {rgb.shape}")
             rgb = torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1), dtype=np.float32) / 255.0)
-        elif config.use_image:
-            raise ZeroGraspError("the model uses image features (use_image) but a scene dict has no 'rgb'")
         images.append(SceneImage(torch.from_numpy(depth), torch.from_numpy(seg.astype(np.int64)),
                                  torch.as_tensor(np.asarray(scene["intrinsics"], dtype=np.float64)), rgb))
         for obj in scene["objects"]:
