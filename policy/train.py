@@ -6,7 +6,10 @@ Example (``zerograsp-train``, or ``python -m policy.train``)::
 
 Checkpoints (a plain dict: model, optimizer, config, step, elapsed time, args) are written
 atomically to ``OUT/checkpoint.pt`` every ``--checkpoint-minutes`` and at the end; ``--resume``
-continues from it. Every loss term is logged to ``OUT/log.jsonl``; validation on the val split
+continues from it. ``--init-weights FILE`` starts a new run from a weights file instead (the
+model config stored in the file, the step counter from its provenance, a fresh optimizer whose
+learning rate warms up again over ``--warmup-steps``): training carries on across machines
+where only the shipped weights survive, not the checkpoint. Every loss term is logged to ``OUT/log.jsonl``; validation on the val split
 (loss terms and reconstruction CD / F1@1cm / NC) every ``--val-every`` steps; ``OUT/curves.png``
 plots both. At the end the weights go to ``OUT/model.safetensors`` (copy them to
 ``policy/weights/`` to ship them). Runs on a GPU unchanged when one is present.
@@ -66,9 +69,13 @@ class TrainConfig:
     seed: int = 0
 
 
-def _lr_at(cfg: TrainConfig, step: int) -> float:
-    if step < cfg.warmup_steps:
-        return cfg.lr * (step + 1) / cfg.warmup_steps
+def _lr_at(cfg: TrainConfig, step: int, warm_from: int = 0) -> float:
+    """Learning rate at ``step``: linear warm-up over ``cfg.warmup_steps`` from ``warm_from`` (0, or
+    the step a warm-started run began at, whose optimizer state is fresh), cosine decay over
+    ``cfg.steps`` (the decay's phase counts every step, so a warm start continues the curve)."""
+    if step - warm_from < cfg.warmup_steps:
+        peak = cfg.lr if warm_from == 0 else _lr_at(cfg, max(step, cfg.warmup_steps))
+        return peak * (step - warm_from + 1) / cfg.warmup_steps
     t = (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps)
     return cfg.lr * 0.5 * (1.0 + math.cos(math.pi * min(1.0, t)))
 
@@ -252,8 +259,10 @@ def plot_curves(log_path: Path, out_png: Path) -> None:
 
 
 def train(data: str, config_name: str, out: str, cfg: TrainConfig, resume: bool = False, device: str | None = None,
-          progress: bool = True, model_overrides: dict | None = None) -> dict:
-    """Train (or resume); returns the final validation metrics and timing."""
+          progress: bool = True, model_overrides: dict | None = None, init_weights: str | None = None) -> dict:
+    """Train, resume from ``OUT/checkpoint.pt`` (``resume``), or warm-start from a weights file
+    (``init_weights``: its stored model config, its provenance's step count, a fresh optimizer);
+    returns the final validation metrics and timing."""
     from tqdm import tqdm
 
     from policy.data.dataset import GraspSceneDataset
@@ -266,23 +275,48 @@ def train(data: str, config_name: str, out: str, cfg: TrainConfig, resume: bool 
     device = device or ("cuda" if torch.cuda.is_available() else "cpu")
     torch.manual_seed(cfg.seed)
 
-    state = None
+    state, init_tensors, warm_from, lineage = None, None, 0, {}
+    if resume and init_weights:
+        raise ZeroGraspError("--resume and --init-weights exclude each other: a resumed run has its own weights")
     if resume:
         if not ckpt_path.is_file():
             raise ZeroGraspError(f"--resume: no checkpoint at {ckpt_path}")
         state = torch.load(ckpt_path, map_location="cpu", weights_only=False)
         model_cfg = ModelConfig(**state["config"])
+    elif init_weights:
+        from policy.weights import read_weights
+
+        init_tensors, meta = read_weights(init_weights)
+        if "config" not in meta:
+            raise ZeroGraspError(f"--init-weights {init_weights!r} has no 'config' metadata")
+        model_cfg = ModelConfig(**json.loads(meta["config"]))
+        init_prov = json.loads(meta.get("provenance") or "{}")
+        warm_from = int(init_prov.get("steps", 0))
+        config_name = init_prov.get("config_name") or Path(init_weights).stem
+        lineage = {"init_weights": str(init_weights), "warm_from_step": warm_from, "init_provenance": init_prov}
+        if warm_from >= cfg.steps:
+            raise ZeroGraspError(f"--init-weights {init_weights!r} was trained for {warm_from} steps already, "
+                                 f"not fewer than --steps {cfg.steps}")
+        if log_path.exists():
+            log_path.unlink()
     else:
         model_cfg = get_config(config_name, **(model_overrides or {}))
         if log_path.exists():
             log_path.unlink()
     model = ZeroGraspNet(model_cfg).to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    step, elapsed = 0, 0.0
+    step, elapsed = warm_from, 0.0
+    if init_tensors is not None:
+        from policy.weights import load_weights
+
+        load_weights(model, init_weights, tensors=init_tensors)
     if state is not None:
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
         step, elapsed = int(state["step"]), float(state["elapsed_s"])
+        lineage = state.get("lineage") or {}
+        warm_from = int(lineage.get("warm_from_step", 0))
+        config_name = state.get("config_name") or config_name
         _truncate_log(log_path, step)
 
     train_set = GraspSceneDataset(data, "train", seed=cfg.seed)
@@ -296,7 +330,8 @@ def train(data: str, config_name: str, out: str, cfg: TrainConfig, resume: bool 
     def checkpoint() -> None:
         _save_atomic(
             {"model": model.state_dict(), "optimizer": opt.state_dict(), "config": dataclasses.asdict(model_cfg),
-             "step": step, "elapsed_s": elapsed, "train_config": dataclasses.asdict(cfg), "data": str(data)},
+             "step": step, "elapsed_s": elapsed, "config_name": config_name, "lineage": lineage,
+             "train_config": dataclasses.asdict(cfg), "data": str(data)},
             ckpt_path,
         )
 
@@ -317,7 +352,7 @@ def train(data: str, config_name: str, out: str, cfg: TrainConfig, resume: bool 
                     continue
                 batch = batch.to(device)
                 for group in opt.param_groups:
-                    group["lr"] = _lr_at(cfg, step)
+                    group["lr"] = _lr_at(cfg, step, warm_from)
                 loss, terms = zerograsp_loss(model(batch), batch, model_cfg, step)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
@@ -330,7 +365,7 @@ def train(data: str, config_name: str, out: str, cfg: TrainConfig, resume: bool 
                 acc_n += 1
                 bar.update()
                 if step % cfg.log_every == 0:
-                    row = {"kind": "train", "step": step, "lr": _lr_at(cfg, step), "elapsed_s": round(elapsed, 1)}
+                    row = {"kind": "train", "step": step, "lr": _lr_at(cfg, step, warm_from), "elapsed_s": round(elapsed, 1)}
                     row.update({k: v / acc_n for k, v in acc.items()})
                     log.write(json.dumps(row) + "\n")
                     log.flush()
@@ -351,6 +386,7 @@ def train(data: str, config_name: str, out: str, cfg: TrainConfig, resume: bool 
     save_weights(model, out_dir / "model.safetensors", {
         "data": str(data), "config_name": config_name, "steps": step, "wall_time_s": round(elapsed, 1),
         "train_config": dataclasses.asdict(cfg), "val": val,
+        **lineage,
     })
     plot_curves(log_path, out_dir / "curves.png")
     return {"steps": step, "wall_time_s": round(elapsed, 1), "parameters": model.num_parameters(), **val}
@@ -422,6 +458,8 @@ class TrainCommand:
         config: Model preset.
         out: Run directory (required): checkpoint, log, curves, weights.
         resume: Continue from OUT/checkpoint.pt (the model preset stored there is used).
+        init_weights: Start a new run from this weights file (``--config`` is ignored: the file's
+            model config is used; the step counter starts at the steps in its provenance).
         device: Torch device, cpu or cuda (default: cuda if available).
         threads: Torch CPU threads (default: torch's choice).
         quiet: No progress bar.
@@ -431,6 +469,7 @@ class TrainCommand:
     config: str = "zerograsp"
     out: str | None = None
     resume: bool = False
+    init_weights: str | None = None
     device: str | None = None
     threads: int | None = None
     quiet: bool = False
@@ -460,7 +499,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = config_from_args(TrainConfig, args)
     if run.threads:
         torch.set_num_threads(run.threads)
-    res = train(run.data, run.config, run.out, cfg, run.resume, run.device, not run.quiet)
+    res = train(run.data, run.config, run.out, cfg, run.resume, run.device, not run.quiet, init_weights=run.init_weights)
     print(json.dumps(res, indent=2))
     return 0
 

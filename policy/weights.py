@@ -24,7 +24,7 @@ from zerograsp_env.errors import ZeroGraspError
 from .model import ModelConfig, ZeroGraspNet
 
 __all__ = ["DEFAULT_WEIGHTS", "ExportConfig", "build_parser", "export_checkpoint", "load_model", "load_weights",
-           "main", "save_weights"]
+           "main", "read_weights", "save_weights"]
 
 #: The weights the policy loads by default.
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "zerograsp.safetensors"
@@ -37,7 +37,10 @@ def save_weights(model: ZeroGraspNet, path: str | Path, provenance: dict | None 
     return atomic_write_bytes(path, safetensors_bytes(tensors, metadata=meta))
 
 
-def _read(path: Path) -> tuple[dict[str, torch.Tensor], dict]:
+def read_weights(path: str | Path) -> tuple[dict[str, torch.Tensor], dict]:
+    """The tensors and the metadata (``"config"``, ``"provenance"``: JSON strings) of a weights
+    file; :class:`ZeroGraspError` naming the file when it is missing or unreadable."""
+    path = Path(path)
     if not path.is_file():
         raise ZeroGraspError(f"weights file {str(path)!r} does not exist; train with `zerograsp-train` first")
     try:
@@ -62,7 +65,7 @@ def load_model(path: str | Path | None = None, config: ModelConfig | None = None
             match the network (missing, unexpected or differently shaped, named in the message).
     """
     path = Path(path) if path is not None else DEFAULT_WEIGHTS
-    tensors, meta = _read(path)
+    tensors, meta = read_weights(path)
     if config is None:
         if "config" not in meta:
             raise ZeroGraspError(f"weights file {str(path)!r} has no 'config' metadata; pass the config explicitly")
@@ -76,7 +79,7 @@ def load_weights(model: ZeroGraspNet, path: str | Path, tensors: dict | None = N
     """Load the tensors of ``path`` into ``model``, checking names and shapes strictly."""
     path = Path(path)
     if tensors is None:
-        tensors, _ = _read(path)
+        tensors, _ = read_weights(path)
     expected = model.state_dict()
     missing = sorted(set(expected) - set(tensors))
     unexpected = sorted(set(tensors) - set(expected))
@@ -106,7 +109,8 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
     model.load_state_dict(state["model"])
     return save_weights(model, out, {
         "checkpoint": str(checkpoint), "steps": int(state["step"]), "wall_time_s": round(float(state["elapsed_s"]), 1),
-        "data": state.get("data"), "train_config": state.get("train_config"),
+        "data": state.get("data"), "config_name": state.get("config_name"), "train_config": state.get("train_config"),
+        **(state.get("lineage") or {}),
     })
 
 

@@ -53,6 +53,39 @@ def test_resume_continues_from_the_checkpoint(run):
     assert steps == [1, 2, 3, 4, 5, 6]
 
 
+def test_warm_start_from_weights_continues_the_step_count_with_a_fresh_warm_up(run, tmp_path):
+    """--init-weights: the file's config and weights, the step counter from its provenance, the
+    learning rate warming up again (fresh optimizer), and the lineage in the new provenance."""
+    from safetensors import safe_open
+
+    from policy.train import _lr_at
+
+    root, out, _ = run
+    init = tmp_path / "init.safetensors"
+    init.write_bytes((out / "model.safetensors").read_bytes())
+    with safe_open(str(init), "pt") as f:
+        done = json.loads(f.metadata()["provenance"])["steps"]
+    cfg = TrainConfig(**{**FAST.__dict__, "steps": done + 3, "warmup_steps": 2, "val_every": 100})
+    warm = tmp_path / "warm"
+    res = train(str(root), "zerograsp", str(warm), cfg, progress=False, init_weights=str(init))  # --config ignored
+    assert res["steps"] == done + 3
+    rows = [json.loads(line) for line in (warm / "log.jsonl").read_text().splitlines() if '"train"' in line]
+    assert [r["step"] for r in rows] == [done + 1, done + 2, done + 3]
+    assert rows[0]["lr"] == pytest.approx(_lr_at(cfg, done + 1, done))
+    assert _lr_at(cfg, done, done) == pytest.approx(_lr_at(cfg, done) / 2)  # warm-up restarts at 1 / warmup_steps
+    assert _lr_at(cfg, done + 2, done) == pytest.approx(_lr_at(cfg, done + 2))  # then the cosine curve as before
+    model = load_model(warm / "model.safetensors")
+    assert model.config == get_config("tiny")
+    with safe_open(str(warm / "model.safetensors"), "pt") as f:
+        prov = json.loads(f.metadata()["provenance"])
+    assert prov["steps"] == done + 3 and prov["warm_from_step"] == done
+    assert prov["init_provenance"]["steps"] == done and prov["config_name"] == "tiny"
+    with pytest.raises(ZeroGraspError, match="exclude each other"):
+        train(str(root), "tiny", str(warm), cfg, resume=True, progress=False, init_weights=str(init))
+    with pytest.raises(ZeroGraspError, match="trained for"):
+        train(str(root), "tiny", str(tmp_path / "x"), FAST, progress=False, init_weights=str(warm / "model.safetensors"))
+
+
 def test_resume_without_checkpoint_fails_clearly(tiny_dataset, tmp_path):
     root, _ = tiny_dataset
     with pytest.raises(ZeroGraspError, match="no checkpoint"):
