@@ -1,4 +1,5 @@
-"""Reconstruction metrics, exactly as in the ZeroGrasp appendix (pure numpy functions).
+"""Reconstruction metrics, exactly as in the ZeroGrasp appendix, and ranking metrics (pure
+numpy functions).
 
 * Chamfer distance: ``CD = 1/(2|P|) sum_p min_g ||p - g|| + 1/(2|G|) sum_g min_p ||g - p||``,
   reported in millimetres.
@@ -8,6 +9,9 @@
 * Normal consistency (ConvONet's symmetrised form): ``NC = 1/(2|P|) sum_p n_p . n*_g +
   1/(2|G|) sum_g n_g . n*_p`` with ``n*`` the normal of the closest point of the other set,
   reported x100.
+* ROC AUC (:func:`roc_auc`): the Mann-Whitney U over (positives x negatives), ties 1/2; split
+  into the ranking of groups and the ranking within groups by :func:`grouped_auc` (is a
+  score telling objects apart, or points of one object?).
 """
 
 from __future__ import annotations
@@ -17,7 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["ReconstructionMetrics", "chamfer_distance_mm", "f1_score", "normal_consistency", "reconstruction_metrics"]
+__all__ = ["ReconstructionMetrics", "chamfer_distance_mm", "f1_score", "grouped_auc", "normal_consistency",
+           "reconstruction_metrics", "roc_auc"]
 
 
 def _check(points: np.ndarray, name: str) -> np.ndarray:
@@ -82,3 +87,48 @@ def reconstruction_metrics(pred_m, pred_normals, gt_m, gt_normals, threshold_m: 
         f1_score(pred_m, gt_m, threshold_m),
         normal_consistency(pred_m, pred_normals, gt_m, gt_normals),
     )
+
+
+def roc_auc(scores, positive) -> float:
+    """ROC AUC of ``scores`` (N,) for the boolean labels ``positive`` (N,): ``U / (n1 n0)`` of
+    the Mann-Whitney U (ties count 1/2); NaN without both classes."""
+    from scipy.stats import mannwhitneyu
+
+    scores, positive = np.asarray(scores, dtype=np.float64), np.asarray(positive, dtype=bool)
+    if scores.shape != positive.shape or scores.ndim != 1:
+        raise ValueError(f"scores and positive: expected equal shapes (N,), found {scores.shape} and {positive.shape}")
+    n1, n0 = int(positive.sum()), int((~positive).sum())
+    if n1 == 0 or n0 == 0:
+        return float("nan")
+    return float(mannwhitneyu(scores[positive], scores[~positive], alternative="two-sided").statistic) / (n1 * n0)
+
+
+def grouped_auc(scores, positive, groups) -> dict:
+    """How a score ranks, over all items and split by group (e.g. the object of each voxel).
+
+    Args:
+        scores: (N,) float scores.
+        positive: (N,) bool labels.
+        groups: (N,) group ids (any hashable numpy dtype).
+
+    Returns:
+        ``auc`` (all items), ``between`` (the AUC of each item's group-mean score: does the
+        score tell the better groups from the worse?), ``within`` (the mean AUC inside the
+        groups that have both classes: does it rank the items of one group?), ``groups_with_both``
+        and ``score_std`` (a head that predicts one value everywhere has ~0). NaN where undefined.
+    """
+    scores, positive, groups = np.asarray(scores, dtype=np.float64), np.asarray(positive, dtype=bool), np.asarray(groups)
+    if not scores.shape == positive.shape == groups.shape:
+        raise ValueError(f"scores, positive, groups: expected equal shapes (N,), found {scores.shape}, "
+                         f"{positive.shape}, {groups.shape}")
+    _, inverse = np.unique(groups, return_inverse=True)
+    means = np.bincount(inverse, weights=scores) / np.maximum(np.bincount(inverse), 1)
+    within = [roc_auc(scores[inverse == g], positive[inverse == g]) for g in range(len(means))]
+    within = [a for a in within if np.isfinite(a)]
+    return {
+        "auc": roc_auc(scores, positive),
+        "between": roc_auc(means[inverse], positive),
+        "within": float(np.mean(within)) if within else float("nan"),
+        "groups_with_both": len(within),
+        "score_std": float(scores.std()) if len(scores) else float("nan"),
+    }

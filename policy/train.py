@@ -145,24 +145,17 @@ def prior_spread_mm(model, item: dict, generator: torch.Generator, occluded_m: f
     return (float(np.mean(occ)) if occ else float("nan")), (float(np.mean(vis)) if vis else float("nan"))
 
 
-def _auc(scores: np.ndarray, positive: np.ndarray) -> float:
-    """ROC AUC of ``scores`` (N,) for the boolean labels ``positive`` (N,): the Mann-Whitney U
-    over (positives x negatives), ties counting 1/2; NaN without both classes."""
-    from scipy.stats import mannwhitneyu
-
-    pos, neg = scores[positive], scores[~positive]
-    if len(pos) == 0 or len(neg) == 0:
-        return float("nan")
-    return float(mannwhitneyu(pos, neg).statistic / (len(pos) * len(neg)))
-
-
 @torch.no_grad()
 def validate(model, dataset, cfg_model, device, max_items: int, step: int | None = None) -> dict:
     """Mean loss terms and reconstruction metrics over the first ``max_items`` usable samples,
     the AUC of the predicted graspness (decoded along the target octree) against the executed
-    graspness > 0.5 on the voxels with evidence (``val_graspness_auc``), and with the CVAE the
-    prior samples' spread (:func:`prior_spread_mm`)."""
-    from policy.metrics import reconstruction_metrics
+    graspness > 0.5 on the voxels with evidence (``val_graspness_auc``), split into the ranking
+    of objects and within objects (``val_graspness_auc_between_objects`` / ``_within_objects``,
+    :func:`policy.metrics.grouped_auc`) with the spread of the prediction
+    (``val_graspness_std``: ~0 for an inert head), and with the CVAE the prior samples' spread
+    (:func:`prior_spread_mm`)."""
+    from policy.metrics import grouped_auc, reconstruction_metrics
+    from policy.model.octree_input import node_centers_m
     from policy.model import build_batch, zerograsp_loss
 
     model.eval()
@@ -181,7 +174,9 @@ def validate(model, dataset, cfg_model, device, max_items: int, step: int | None
         _, terms = zerograsp_loss(pred, batch, cfg_model, step)
         known = batch.targets["grasp_evidence"] > 0
         g_pred = pred["graspness"][batch.octree_gt.nempty_index(cfg_model.depth)][known]
-        graspness.append((g_pred.cpu().numpy(), (batch.targets["graspness"][known] > 0.5).cpu().numpy()))
+        _, g_obj = node_centers_m(batch.octree_gt, cfg_model.depth, batch.centers_m, batch.half_size_m, nempty=True)
+        graspness.append((g_pred.cpu().numpy(), (batch.targets["graspness"][known] > 0.5).cpu().numpy(),
+                          n * 1000 + g_obj[known].cpu().numpy()))  # object ids unique over the samples
         for k, v in terms.items():
             sums[k] = sums.get(k, 0.0) + float(v)
         for pred, obj in zip(model.predict([item])[0], item["objects"]):
@@ -203,7 +198,9 @@ def validate(model, dataset, cfg_model, device, max_items: int, step: int | None
             val_f1=float(r[:, 1].mean()), val_nc=float(r[:, 2].mean()),
         )
     if graspness:
-        out["val_graspness_auc"] = _auc(np.concatenate([g for g, _ in graspness]), np.concatenate([y for _, y in graspness]))
+        split = grouped_auc(*(np.concatenate([g[j] for g in graspness]) for j in range(3)))
+        out.update(val_graspness_auc=split["auc"], val_graspness_auc_between_objects=split["between"],
+                   val_graspness_auc_within_objects=split["within"], val_graspness_std=split["score_std"])
     if spread:
         sp = np.array(spread)
         for col, name in ((0, "val_prior_spread_occluded_mm"), (1, "val_prior_spread_visible_mm")):
@@ -244,6 +241,8 @@ def plot_curves(log_path: Path, out_png: Path) -> None:
         axes[2].plot(vs, [r.get("val_f1", np.nan) for r in val_rows], "o-", label="F1@1cm")
         axes[2].plot(vs, [r.get("val_nc", np.nan) for r in val_rows], "o-", label="NC")
         axes[2].plot(vs, [100 * r.get("val_graspness_auc", np.nan) for r in val_rows], "^-", label="graspness AUC x 100")
+        axes[2].plot(vs, [100 * r.get("val_graspness_auc_within_objects", np.nan) for r in val_rows], "v:",
+                     label="graspness AUC within objects x 100")
         ax2 = axes[2].twinx()
         ax2.plot(vs, [r.get("val_chamfer_mm", np.nan) for r in val_rows], "s--", color="k", label="CD [mm]")
         ax2.set_ylabel("Chamfer [mm]")

@@ -37,7 +37,8 @@ def test_training_writes_checkpoint_log_curves_and_weights(run):
         assert row["total"] == pytest.approx(weighted, rel=1e-4), row
     assert [r["step"] for r in val_rows] == [2, 4]
     assert {"val_total", "val_f1", "val_nc", "val_prior_spread_occluded_mm", "val_prior_spread_visible_mm",
-            "val_graspness_auc"} <= set(val_rows[-1])
+            "val_graspness_auc", "val_graspness_auc_between_objects", "val_graspness_auc_within_objects",
+            "val_graspness_std"} <= set(val_rows[-1])
     assert (out / "curves.png").stat().st_size > 1000
     ckpt = torch.load(out / "checkpoint.pt", weights_only=False)
     assert ckpt["step"] == 4 and set(ckpt) >= {"model", "optimizer", "config", "step"}

@@ -301,16 +301,11 @@ def _per_object(rows: list[dict], scenes: list[dict], top_k: int) -> tuple[list[
 
 
 def _auc(scores, success) -> float | None:
-    """ROC AUC of ``scores`` against binary ``success``: ``U / (n1 n0)`` of the Mann-Whitney U
-    test (ties 1/2); None without both outcomes."""
-    from scipy.stats import mannwhitneyu
+    """:func:`policy.metrics.roc_auc`, None (JSON null) without both outcomes."""
+    from policy.metrics import roc_auc
 
-    scores, success = np.asarray(scores, dtype=float), np.asarray(success, dtype=bool)
-    n1, n0 = int(success.sum()), int((~success).sum())
-    if n1 == 0 or n0 == 0:
-        return None
-    u = mannwhitneyu(scores[success], scores[~success], alternative="two-sided").statistic
-    return float(u) / (n1 * n0)
+    a = roc_auc(scores, success)
+    return a if np.isfinite(a) else None
 
 
 def _percentiles(scores) -> np.ndarray:
