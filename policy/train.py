@@ -148,7 +148,8 @@ def prior_spread_mm(model, item: dict, generator: torch.Generator, occluded_m: f
 @torch.no_grad()
 def validate(model, dataset, cfg_model, device, max_items: int, step: int | None = None) -> dict:
     """Mean loss terms and reconstruction metrics over the first ``max_items`` usable samples,
-    the AUC of the predicted graspness (decoded along the target octree) against the executed
+    the AUC of the predicted graspness (decoded along the target octree with z = the prior
+    mean, as at inference: the posterior sees the grasp targets) against the executed
     graspness > 0.5 on the voxels with evidence (``val_graspness_auc``), split into the ranking
     of objects and within objects (``val_graspness_auc_between_objects`` / ``_within_objects``,
     :func:`policy.metrics.grouped_auc`) with the spread of the prediction
@@ -173,6 +174,8 @@ def validate(model, dataset, cfg_model, device, max_items: int, step: int | None
         pred = model(batch)
         _, terms = zerograsp_loss(pred, batch, cfg_model, step)
         known = batch.targets["grasp_evidence"] > 0
+        if model.config.use_cvae:  # as at inference: z from the prior, which never sees the grasp targets
+            pred = model(batch, z_source="prior_mean", grow=False)
         g_pred = pred["graspness"][batch.octree_gt.nempty_index(cfg_model.depth)][known]
         _, g_obj = node_centers_m(batch.octree_gt, cfg_model.depth, batch.centers_m, batch.half_size_m, nempty=True)
         graspness.append((g_pred.cpu().numpy(), (batch.targets["graspness"][known] > 0.5).cpu().numpy(),
