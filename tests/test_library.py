@@ -152,8 +152,11 @@ def test_asset_one_per_family(library):
         oid = f"{family}_0001"  # index 1: CoACD takes 50 s on mug_0000, 5 s on mug_0001
         asset = library.asset(oid, config)
         assert asset.name == oid and asset.source == f"library:{oid}"
-        assert 1 <= len(asset.hulls_m) <= config.max_convex_hulls
         mesh, rgba = library.mesh(oid)
+        budget = len(mesh.metadata.get("convex_pieces", ())) or config.max_convex_hulls  # CoACD's budget
+        assert 1 <= len(asset.hulls_m) <= budget
+        mesh, rgba = library.mesh(oid)
+        density = asset.mass_kg / mesh.volume
         density = asset.mass_kg / mesh.volume
         assert lo <= density <= hi and np.isclose(density, library.density_kg_m3(oid))
         assert np.allclose(asset.rgba, rgba)
@@ -212,3 +215,42 @@ def test_mug_handle_stays_between_base_and_rim():
         v = mug.vertices
         handle = v[v[:, 0] > v[:, 0].max() - 0.01]  # the outermost centimetre along +x
         assert handle[:, 2].max() < mug.bounds[1, 2] - 0.005 and handle[:, 2].min() > 0.005
+
+
+def _inside_any(hulls, points):
+    from scipy.spatial import Delaunay
+
+    inside = np.zeros(len(points), bool)
+    for h in hulls:
+        inside |= Delaunay(h).find_simplex(points) >= 0
+    return inside
+
+
+def test_mugs_collide_as_the_convex_pieces_they_are_built_from(library, tmp_path):
+    """No CoACD run (about a minute per mug before): the floor, the wall in sectors and the
+    handle in runs, covering the surface within 1.5 mm and leaving the cup's cavity open; the
+    exported folder carries them as ``<id>_collision.obj``, which loads into the same hulls."""
+    from zerograsp_env.convex_decomposition import decomposition_tally
+
+    for oid in [i for i in library.ids("val") if i.startswith("mug")][:3]:
+        mesh, _ = library.mesh(oid)
+        pieces = mesh.metadata["convex_pieces"]
+        with decomposition_tally() as tally:
+            asset = library.asset(oid)
+        assert tally["coacd_runs"] == 0 and len(asset.hulls_m) == len(pieces) >= 10
+        hulls = [h + mesh.center_mass for h in asset.hulls_m]  # object frame (origin at the centre of mass) -> mesh
+        surface = mesh.sample(2000, seed=1)
+        hull_mesh = trimesh.util.concatenate([trimesh.convex.convex_hull(h) for h in hulls])
+        uncovered = np.maximum(0.0, -trimesh.proximity.signed_distance(hull_mesh, surface[:600]))
+        assert uncovered.max() < 0.0015, f"{oid}: surface {uncovered.max() * 1000:.2f} mm outside the hulls"
+        top = mesh.bounds[1, 2]
+        cavity = np.array([[0.0, 0.0, 0.5 * top], [0.0, 0.0, 0.8 * top]])  # on the axis, inside the cup
+        assert not _inside_any(hulls, cavity).any(), f"{oid}: the hulls fill the cup"
+        assert not mesh.contains(cavity).any()
+    paths = library.export(tmp_path, split="val")
+    mug = next(p for p in paths if p.stem.startswith("mug"))
+    assert (mug.parent / f"{mug.stem}_collision.obj").is_file()
+    assert mug.parent / f"{mug.stem}_collision.obj" not in find_mesh_files(tmp_path / "val")
+    with decomposition_tally() as tally:
+        loaded = load_object_asset(mug, ObjectLoadConfig(scale="keep"))
+    assert tally["coacd_runs"] == 0 and len(loaded.hulls_m) == len(library.mesh(mug.stem)[0].metadata["convex_pieces"])

@@ -52,7 +52,7 @@ from zerograsp_env.errors import ZeroGraspError
 from zerograsp_env.objects import ObjectAsset, ObjectLoadConfig, load_object_asset, make_object_asset
 from zerograsp_env.parallel import map_tasks
 
-from .shapes import FAMILIES, generate_shape, shape_rgba
+from .shapes import FAMILIES, convex_pieces, generate_shape, shape_rgba
 
 __all__ = ["SPLITS", "Graspability", "GraspabilityConfig", "LibraryCommand", "LibraryEntry", "LibraryConfig",
            "ObjectLibrary", "decompose_files", "graspability", "prepare_library", "main"]
@@ -335,6 +335,9 @@ class ObjectLibrary:
             verdict = self._graspability[object_id] = _cached_graspability(mesh, self.config.graspability)
             if verdict.status == "rescaled":  # base centre at the origin: the base stays at z = 0
                 mesh.vertices = np.round(mesh.vertices * verdict.scale, 6) + 0.0
+                if mesh.metadata.get("convex_pieces"):
+                    mesh.metadata["convex_pieces"] = tuple(np.round(q * verdict.scale, 6) + 0.0
+                                                           for q in mesh.metadata["convex_pieces"])
             self._meshes[object_id] = (mesh, shape_rgba(mesh))
         mesh, rgba = self._meshes[object_id]
         return mesh.copy(), rgba.copy()
@@ -345,8 +348,8 @@ class ObjectLibrary:
         return float(self._rng(object_id, _STREAM_DENSITY).uniform(*self.config.density_range_kg_m3))
 
     def asset(self, object_id: str, load_config: ObjectLoadConfig | None = None) -> ObjectAsset:
-        """The object ready for the scene (mass properties, CoACD hulls from the cache), rescaled
-        as :meth:`mesh`.
+        """The object ready for the scene (mass properties; the convex pieces its family builds it
+        from, else CoACD hulls from the cache), rescaled as :meth:`mesh`.
 
         Args:
             object_id: Library id; it becomes the asset's name.
@@ -357,13 +360,16 @@ class ObjectLibrary:
         config = dataclasses.replace(
             load_config or ObjectLoadConfig(), density_kg_m3=self.density_kg_m3(object_id)
         )
-        return make_object_asset(mesh, name=object_id, source=f"library:{object_id}", config=config, rgba=rgba)
+        return make_object_asset(mesh, name=object_id, source=f"library:{object_id}", config=config, rgba=rgba,
+                                 collision_mesh=convex_pieces(mesh))
 
     def export(self, out_dir: str | Path, split: str | None = None) -> list[Path]:
         """Write the objects of one split (or all) as metric OBJ + MTL files; dropped objects are
         skipped.
 
-        Files go to ``<out_dir>/<split>/<object_id>.obj`` (and ``.mtl``, the colour as ``Kd``);
+        Files go to ``<out_dir>/<split>/<object_id>.obj`` (and ``.mtl``, the colour as ``Kd``, and
+        for a family built from convex pieces ``<object_id>_collision.obj``, which the env uses
+        instead of a CoACD decomposition);
         ``<out_dir>/library.json`` lists every object (id, family, index, split, graspability,
         scale, density, rgba, file; ``file`` is None for a dropped one) and the config. Vertices
         are written with 6 decimals, which is exact: shapes are rounded to micrometres, so a file
@@ -376,7 +382,11 @@ class ObjectLibrary:
         paths = []
         for object_id in self.ids(split):
             mesh, rgba = self.mesh(object_id)
-            paths.append(_write_obj(out / self._by_id[object_id].split / f"{object_id}.obj", mesh, rgba, object_id))
+            path = _write_obj(out / self._by_id[object_id].split / f"{object_id}.obj", mesh, rgba, object_id)
+            collision = convex_pieces(mesh)
+            if collision is not None:
+                _write_obj(path.with_name(f"{object_id}_collision.obj"), collision, rgba, f"{object_id}_collision")
+            paths.append(path)
         objects = [
             {
                 **dataclasses.asdict(e),

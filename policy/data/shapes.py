@@ -13,6 +13,12 @@ is, in its own frame:
 * rounded to whole micrometres, so an OBJ written with 6 decimals reads back bit-identical
   (and hits the same CoACD cache entry).
 
+A family whose convex decomposition is known from its construction gives it in
+``mesh.metadata["convex_pieces"]`` (a tuple of (K, 3) point sets in the mesh's frame, whose
+convex hulls together cover the solid; see :func:`convex_pieces`), so that no CoACD run is
+needed: the mug (a ring of wall sectors, the floor, the handle in segments), which CoACD took
+about a minute per object for.
+
 Families: ``box`` (blocks, cartons, thin cartons, gable-top cartons), ``can``, ``bottle``,
 ``bowl``, ``mug``, ``plate`` (discs, dishes, boards), ``torus``, ``superquadric``, ``composite``
 (L / T / U / cross blocks), ``blob`` (stones, potatoes) and ``tool`` (hammer, mallet, spatula,
@@ -31,12 +37,21 @@ import trimesh
 from zerograsp_env.errors import ZeroGraspError
 from zerograsp_env.mesh_repair import repair_mesh
 
-__all__ = ["EXTENT_RANGE_M", "FAMILIES", "MAX_FACES", "generate_shape", "shape_rgba"]
+__all__ = ["EXTENT_RANGE_M", "FAMILIES", "MAX_FACES", "PIECE_SAGITTA_M", "convex_pieces", "generate_shape",
+           "shape_rgba"]
 
 #: Allowed longest bounding-box extent [m]: small enough for the pick area, large enough to see.
 EXTENT_RANGE_M = (0.03, 0.25)
 #: Upper bound on triangles per shape (CoACD time grows with it).
 MAX_FACES = 3000
+
+#: Largest depth [m] by which a piece's flat chord may cut into a cavity (or off a curved outer
+#: wall): it sets the number of wall sectors of revolved pieces. About the 3 mm that CoACD's
+#: concavity bound allows (``ObjectLoadConfig.coacd_max_concavity_m``), halved.
+PIECE_SAGITTA_M = 0.0015
+#: Angle [rad] by which neighbouring pieces overlap: they share no vertex (a shared vertex
+#: would join them into one non-convex body when the collision mesh is read back).
+_PIECE_OVERLAP_RAD = 0.01
 
 RGB = tuple[float, float, float]
 
@@ -153,15 +168,81 @@ def _box_at(size_m: Sequence[float], centre_m: Sequence[float]) -> trimesh.Trime
     return trimesh.creation.box(size_m, trimesh.transformations.translation_matrix(centre_m))
 
 
-def _finish(mesh: trimesh.Trimesh, rng: np.random.Generator, family: str) -> trimesh.Trimesh:
-    """Rest on z = 0, centre x/y, bound the size, round to micrometres, repair, colour."""
+def _sector_pieces(section_rz_m: np.ndarray, outer: np.ndarray, inner_radius_m: float) -> list[np.ndarray]:
+    """Convex pieces of a convex (r, z) cross-section revolved about z, off the axis.
+
+    The ring is cut into the fewest equal sectors whose flat inner chords cut at most
+    :data:`PIECE_SAGITTA_M` into the hole (its largest radius ``inner_radius_m``); each piece is the point
+    set of the section's corners at the sector's two edge angles, the ``outer`` corners (bool
+    mask) also at its middle angle, so the outer wall loses a quarter of that sagitta.
+    """
+    k = max(6, int(np.ceil(np.pi / np.arccos(1.0 - min(PIECE_SAGITTA_M / inner_radius_m, 1.0)))))
+    edges = np.linspace(0.0, 2.0 * np.pi, k + 1)
+    pieces = []
+    for a0, a1 in zip(edges[:-1], edges[1:]):
+        pts = []
+        for a in (a0 - _PIECE_OVERLAP_RAD, 0.5 * (a0 + a1), a1 + _PIECE_OVERLAP_RAD):
+            rows = section_rz_m if a != 0.5 * (a0 + a1) else section_rz_m[outer]
+            pts.append(np.stack([rows[:, 0] * np.cos(a), rows[:, 0] * np.sin(a), rows[:, 1]], axis=1))
+        pieces.append(np.concatenate(pts))
+    return pieces
+
+
+def _disc_piece(rings_rz_m: Sequence[tuple[float, float]], sections: int) -> np.ndarray:
+    """Points of a revolved solid around the axis (convex: radii concave in z): circles of the
+    given (r, z), ``sections`` points each."""
+    a = np.linspace(0.0, 2.0 * np.pi, sections, endpoint=False) + 0.5 * _PIECE_OVERLAP_RAD  # no vertex shared
+    return np.concatenate([np.stack([r * np.cos(a), r * np.sin(a), np.full_like(a, z)], axis=1) for r, z in rings_rz_m])
+
+
+def _tube_pieces(path_m: np.ndarray, radius_m: float, segments: int, sections: int = 10) -> list[np.ndarray]:
+    """Convex pieces of a tube of circular cross-section along a polyline (N, 3) [m]: the
+    circles (``sections`` points, perpendicular to the local tangent) of ``segments`` runs of
+    consecutive path points; a run starts a hair (0.1 mm along the path) behind where the
+    previous one ends, so that they overlap without sharing a vertex."""
+    path = np.asarray(path_m, dtype=np.float64)
+    tangent = np.gradient(path, axis=0)
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    cuts = np.linspace(0, len(path) - 1, segments + 1).round().astype(int)
+    phi = np.linspace(0.0, 2.0 * np.pi, sections, endpoint=False)
+    pieces = []
+    for j, (i0, i1) in enumerate(zip(cuts[:-1], cuts[1:])):
+        rings = []
+        for i in range(i0, i1 + 1):
+            n = np.cross(tangent[i], [0.0, 1.0, 0.0])
+            n = n / np.linalg.norm(n) if np.linalg.norm(n) > 1e-6 else np.cross(tangent[i], [1.0, 0.0, 0.0])
+            n /= np.linalg.norm(n)
+            b = np.cross(tangent[i], n)
+            centre = path[i] - (1e-4 * tangent[i] if i == i0 and j > 0 else 0.0)
+            rings.append(centre + radius_m * (np.cos(phi)[:, None] * n + np.sin(phi)[:, None] * b))
+        pieces.append(np.concatenate(rings))
+    return pieces
+
+
+def convex_pieces(mesh: trimesh.Trimesh) -> trimesh.Trimesh | None:
+    """The convex pieces a shape was built from (``mesh.metadata["convex_pieces"]``) as one
+    collision mesh (their convex hulls, in the mesh's frame), or None for a shape without."""
+    pieces = mesh.metadata.get("convex_pieces")
+    if not pieces:
+        return None
+    return trimesh.util.concatenate([trimesh.convex.convex_hull(p) for p in pieces])
+
+
+def _finish(mesh: trimesh.Trimesh, rng: np.random.Generator, family: str,
+            pieces: Sequence[np.ndarray] | None = None) -> trimesh.Trimesh:
+    """Rest on z = 0, centre x/y, bound the size, round to micrometres, repair, colour; the
+    convex ``pieces`` (point sets in the mesh's frame) are moved along into
+    ``mesh.metadata["convex_pieces"]``."""
     mesh = trimesh.Trimesh(np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces), process=True)
     lo, hi = EXTENT_RANGE_M
     extent = float(np.max(mesh.extents))
+    scale = 1.0
     if not lo <= extent <= hi:  # safety net; the families draw sizes inside the range
-        mesh.apply_scale(float(np.clip(extent, lo, hi)) / extent)
+        scale = float(np.clip(extent, lo, hi)) / extent
+        mesh.apply_scale(scale)
     b_lo, b_hi = mesh.bounds
-    mesh.apply_translation([-0.5 * (b_lo[0] + b_hi[0]), -0.5 * (b_lo[1] + b_hi[1]), -b_lo[2]])
+    shift = np.array([-0.5 * (b_lo[0] + b_hi[0]), -0.5 * (b_lo[1] + b_hi[1]), -b_lo[2]])
+    mesh.apply_translation(shift)
     vertices = np.round(mesh.vertices, 6) + 0.0  # + 0.0: no negative zeros
     mesh = repair_mesh(trimesh.Trimesh(vertices, np.asarray(mesh.faces), process=False))
     if mesh.volume < 0.0:
@@ -175,6 +256,8 @@ def _finish(mesh: trimesh.Trimesh, rng: np.random.Generator, family: str) -> tri
     mesh.visual.face_colors = np.tile(rgba_u8, (len(mesh.faces), 1))
     mesh.metadata["rgba"] = rgba
     mesh.metadata["family"] = family
+    if pieces:
+        mesh.metadata["convex_pieces"] = tuple(np.round(np.asarray(q) * scale + shift, 6) + 0.0 for q in pieces)
     return mesh
 
 
@@ -297,10 +380,11 @@ def mug(rng: np.random.Generator) -> trimesh.Trimesh:
     r_bottom = r_top * _u(rng, 0.8, 1.0)
     height = _u(rng, 0.07, 0.11)
     wall, bottom = _u(rng, 0.004, 0.007), _u(rng, 0.006, 0.01)
+    r_floor = r_bottom - wall + (r_top - r_bottom) * bottom / height  # inner radius at the floor
+    sections = int(rng.integers(24, 33))
     cup = _revolved(
-        [(0.0, 0.0), (r_bottom, 0.0), (r_top, height), (r_top - wall, height),
-         (r_bottom - wall + (r_top - r_bottom) * bottom / height, bottom), (0.0, bottom)],
-        int(rng.integers(24, 33)),
+        [(0.0, 0.0), (r_bottom, 0.0), (r_top, height), (r_top - wall, height), (r_floor, bottom), (0.0, bottom)],
+        sections,
     )
     # Handle: half a superellipse from the wall's mid-surface out along +x and back.
     tube_r = _u(rng, 0.004, 0.0065)
@@ -317,8 +401,16 @@ def mug(rng: np.random.Generator) -> trimesh.Trimesh:
     theta = np.linspace(-np.pi / 2, np.pi / 2, 21)
     z = z_mid + half_span * np.sign(np.sin(theta)) * np.abs(np.sin(theta)) ** power
     x = np.array([wall_mid(zi) for zi in z]) + reach * np.abs(np.cos(theta)) ** power
-    handle = _tube(np.stack([x, np.zeros_like(x), z], axis=1), tube_r, sections=10)
-    return _finish(_union([cup, handle]), rng, "mug")
+    path = np.stack([x, np.zeros_like(x), z], axis=1)
+    handle = _tube(path, tube_r, sections=10)
+    # Pieces: the floor (a frustum up to the floor's top), the wall above it in sectors (each a
+    # convex quad of the profile revolved over the sector), the handle in 4 runs.
+    r_wall_floor = r_bottom + (r_top - r_bottom) * bottom / height  # outer radius at the floor's top
+    wall_rz = np.array([(r_wall_floor, bottom), (r_top, height), (r_top - wall, height), (r_floor, bottom)])
+    pieces = [_disc_piece([(r_bottom, 0.0), (r_wall_floor, bottom)], sections),
+              *_sector_pieces(wall_rz, np.array([True, True, False, False]), r_top - wall),
+              *_tube_pieces(path, tube_r, segments=4)]
+    return _finish(_union([cup, handle]), rng, "mug", pieces)
 
 
 def plate(rng: np.random.Generator) -> trimesh.Trimesh:
