@@ -183,3 +183,24 @@ def test_the_loader_builds_the_octrees(tiny_dataset):
     batch = build(items + [{**items[0], "objects": []}])
     assert batch.num_objects == sum(len(it["objects"]) for it in items) and batch.targets is not None
     assert build([{**items[0], "objects": []}]) is None
+
+
+def test_the_kept_training_point_continues_the_shipped_weights():
+    """assets/training/ holds the latest point of the training towards 15 000 steps: it loads as
+    the shipped preset, and its provenance says it was warm-started from the shipped file."""
+    from pathlib import Path
+
+    from safetensors import safe_open
+
+    from policy.weights import DEFAULT_WEIGHTS
+
+    kept = sorted((Path(__file__).resolve().parents[1] / "assets" / "training").glob("zerograsp_step*.safetensors"))
+    assert kept, "no training point under assets/training/"
+    model = load_model(kept[-1])
+    assert model.config == load_model(DEFAULT_WEIGHTS).config
+    with safe_open(str(kept[-1]), "pt") as f:
+        prov = json.loads(f.metadata()["provenance"])
+    with safe_open(str(DEFAULT_WEIGHTS), "pt") as f:
+        shipped = json.loads(f.metadata()["provenance"])
+    assert prov["warm_from_step"] >= shipped["steps"] and prov["steps"] > prov["warm_from_step"]
+    assert kept[-1].stem == f"zerograsp_step{prov['steps']}"
