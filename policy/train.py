@@ -9,8 +9,8 @@ atomically to ``OUT/checkpoint.pt`` every ``--checkpoint-minutes`` and at the en
 continues from it. ``--init-weights FILE`` starts a new run from a weights file instead (the
 model config stored in the file, the step counter from its provenance, a fresh optimizer whose
 learning rate warms up again over ``--warmup-steps``): training carries on across machines
-where only the shipped weights survive, not the checkpoint. Every loss term is logged to ``OUT/log.jsonl``; validation on the val split
-(loss terms and reconstruction CD / F1@1cm / NC) every ``--val-every`` steps; ``OUT/curves.png``
+where only a weights file survives, not the checkpoint. Every loss term is logged to
+``OUT/log.jsonl``; validation on the val split (loss terms and reconstruction CD / F1@1cm / NC) every ``--val-every`` steps; ``OUT/curves.png``
 plots both. At the end the weights go to ``OUT/model.safetensors`` (copy them to
 ``policy/weights/`` to ship them). Runs on a GPU unchanged when one is present.
 """
@@ -299,12 +299,10 @@ def train(data: str, config_name: str, out: str, cfg: TrainConfig, resume: bool 
         if warm_from >= cfg.steps:
             raise ZeroGraspError(f"--init-weights {init_weights!r} was trained for {warm_from} steps already, "
                                  f"not fewer than --steps {cfg.steps}")
-        if log_path.exists():
-            log_path.unlink()
     else:
         model_cfg = get_config(config_name, **(model_overrides or {}))
-        if log_path.exists():
-            log_path.unlink()
+    if not resume and log_path.exists():  # a new run (from scratch or warm-started) starts a new log
+        log_path.unlink()
     model = ZeroGraspNet(model_cfg).to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     step, elapsed = warm_from, 0.0

@@ -155,8 +155,6 @@ def test_asset_one_per_family(library):
         mesh, rgba = library.mesh(oid)
         budget = len(mesh.metadata.get("convex_pieces", ())) or config.max_convex_hulls  # CoACD's budget
         assert 1 <= len(asset.hulls_m) <= budget
-        mesh, rgba = library.mesh(oid)
-        density = asset.mass_kg / mesh.volume
         density = asset.mass_kg / mesh.volume
         assert lo <= density <= hi and np.isclose(density, library.density_kg_m3(oid))
         assert np.allclose(asset.rgba, rgba)

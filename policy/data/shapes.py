@@ -178,14 +178,13 @@ def _sector_pieces(section_rz_m: np.ndarray, outer: np.ndarray, inner_radius_m: 
     """
     k = max(6, int(np.ceil(np.pi / np.arccos(1.0 - min(PIECE_SAGITTA_M / inner_radius_m, 1.0)))))
     edges = np.linspace(0.0, 2.0 * np.pi, k + 1)
-    pieces = []
-    for a0, a1 in zip(edges[:-1], edges[1:]):
-        pts = []
-        for a in (a0 - _PIECE_OVERLAP_RAD, 0.5 * (a0 + a1), a1 + _PIECE_OVERLAP_RAD):
-            rows = section_rz_m if a != 0.5 * (a0 + a1) else section_rz_m[outer]
-            pts.append(np.stack([rows[:, 0] * np.cos(a), rows[:, 0] * np.sin(a), rows[:, 1]], axis=1))
-        pieces.append(np.concatenate(pts))
-    return pieces
+
+    def at(rows: np.ndarray, a: float) -> np.ndarray:
+        return np.stack([rows[:, 0] * np.cos(a), rows[:, 0] * np.sin(a), rows[:, 1]], axis=1)
+
+    return [np.concatenate([at(section_rz_m, a0 - _PIECE_OVERLAP_RAD), at(section_rz_m[outer], 0.5 * (a0 + a1)),
+                            at(section_rz_m, a1 + _PIECE_OVERLAP_RAD)])
+            for a0, a1 in zip(edges[:-1], edges[1:])]
 
 
 def _disc_piece(rings_rz_m: Sequence[tuple[float, float]], sections: int) -> np.ndarray:
@@ -209,8 +208,9 @@ def _tube_pieces(path_m: np.ndarray, radius_m: float, segments: int, sections: i
     for j, (i0, i1) in enumerate(zip(cuts[:-1], cuts[1:])):
         rings = []
         for i in range(i0, i1 + 1):
-            n = np.cross(tangent[i], [0.0, 1.0, 0.0])
-            n = n / np.linalg.norm(n) if np.linalg.norm(n) > 1e-6 else np.cross(tangent[i], [1.0, 0.0, 0.0])
+            n = np.cross(tangent[i], [0.0, 1.0, 0.0])  # any unit vector across the tangent will do
+            if np.linalg.norm(n) < 1e-6:
+                n = np.cross(tangent[i], [1.0, 0.0, 0.0])
             n /= np.linalg.norm(n)
             b = np.cross(tangent[i], n)
             centre = path[i] - (1e-4 * tangent[i] if i == i0 and j > 0 else 0.0)

@@ -300,14 +300,6 @@ def _per_object(rows: list[dict], scenes: list[dict], top_k: int) -> tuple[list[
     return p1, pk
 
 
-def _auc(scores, success) -> float | None:
-    """:func:`policy.metrics.roc_auc`, None (JSON null) without both outcomes."""
-    from policy.metrics import roc_auc
-
-    a = roc_auc(scores, success)
-    return a if np.isfinite(a) else None
-
-
 def _percentiles(scores) -> np.ndarray:
     """Rank percentiles in (0, 1] of ``scores`` (average ranks for ties)."""
     from scipy.stats import rankdata
@@ -357,24 +349,22 @@ def summarize_policy(rows: list[dict], scenes: list[dict], top_k: int, seed: int
     p1, pk = _per_object(rows, scenes, top_k)
     if not p1:
         raise ZeroGraspError("no scene has a visible object: nothing to rank (lower --min-visible-pixels?)")
-    scores = [r["score"] for r in rows]
+    from policy.metrics import grouped_auc
+
     success = [r["success"] for r in rows]
-    by_object: dict[tuple[int, int], list[dict]] = {}
-    for r in rows:
-        by_object.setdefault((r["scene"], r["object"]), []).append(r)
-    within = [a for a in (_auc([r["score"] for r in g], [r["success"] for r in g]) for g in by_object.values())
-              if a is not None]
+    objects = np.array([f"{r['scene']}/{r['object']}" for r in rows], dtype=str)
+    split = grouped_auc(np.array([r["score"] for r in rows], dtype=float), np.array(success, dtype=bool), objects)
     return {
         "objects": int(sum(len(a) for a in p1)),
-        "objects_with_grasps": len(by_object),
+        "objects_with_grasps": len(set(objects.tolist())),
         "grasps_executed": len(rows),
         "grasp_success_rate": round(float(np.mean(success)), 4) if rows else None,
         "precision_at_1": bootstrap_ci(p1, seed=seed).to_dict(),
         "precision_at_k": bootstrap_ci(pk, seed=seed).to_dict(),
         "top_k": int(top_k),
-        "auc": _auc(scores, success),
-        "auc_within_object": round(float(np.mean(within)), 4) if within else None,
-        "objects_with_both_outcomes": len(within),
+        "auc": split["auc"] if np.isfinite(split["auc"]) else None,  # None (JSON null) without both outcomes
+        "auc_within_object": round(split["within"], 4) if np.isfinite(split["within"]) else None,
+        "objects_with_both_outcomes": split["groups_with_both"],
         "outcomes": dict(Counter(r["outcome"] for r in rows)),
     }
 
