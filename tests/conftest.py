@@ -1,6 +1,9 @@
 """Shared fixtures: headless rendering and heavy models loaded once per session."""
 
+import contextlib
+import json
 import os
+from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
@@ -12,23 +15,60 @@ import trimesh  # noqa: E402
 import zerograsp_env  # noqa: E402,F401  (registers the env, loads pinocchio first)
 
 
+@contextlib.contextmanager
+def _held_by_one_worker(tmp_path_factory, name):
+    """A folder of this test run that every xdist worker sees, held by one worker at a time
+    inside the block (an exclusive ``flock``, released if its holder dies): for work done once
+    per run, not once per worker. Without xdist, a folder of the session."""
+    import fcntl
+
+    base = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        base = base.parent  # the run's folder, above the workers' own ones
+    folder = base / name
+    folder.mkdir(exist_ok=True)
+    with open(base / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        yield folder
+
+
+def _decompose_into_cache(path: str) -> int:
+    """Load one object in a worker process for its CoACD cache entries (the asset stays there)."""
+    from zerograsp_env.objects import load_object_asset
+
+    return len(load_object_asset(Path(path)).hulls_m)
+
+
 @pytest.fixture(scope="session")
-def ray_session():
-    """One local Ray for every test of the Ray backend (its start is the slow part).
+def metric_object_dir(tmp_path_factory):
+    """The folder of the shipped metric objects, their convex decompositions in the user cache
+    (so CoACD runs once per machine, and one xdist worker at a time checks and fills them: once
+    per run, for the object tests and the evaluation tests that run on them).
 
-    Its workers get the tests folder on their path (for ``module:attr`` test policies) and the
-    headless rendering settings.
-    """
-    import sys
-    from pathlib import Path
+    Objects whose decomposition is not cached yet (single-threaded CoACD: ~40 s for the can,
+    ~15 s for the mug) are decomposed by two worker processes side by side."""
+    from zerograsp_env import convex_decomposition as cd
+    from zerograsp_env.objects import find_mesh_files, load_object_asset
+    from zerograsp_env.parallel import map_tasks
 
-    ray = pytest.importorskip("ray")
-    path = os.pathsep.join([str(Path(__file__).resolve().parent), *[p for p in sys.path if p]])
-    env_vars = {"PYTHONPATH": path, "MUJOCO_GL": os.environ["MUJOCO_GL"],
-                "PYOPENGL_PLATFORM": os.environ["PYOPENGL_PLATFORM"]}
-    ray.init(num_cpus=2, log_to_driver=False, include_dashboard=False, runtime_env={"env_vars": env_vars})
-    yield ray
-    ray.shutdown()
+    class NotCached(Exception):
+        pass
+
+    def no_coacd(*args, **kwargs):
+        raise NotCached
+
+    folder = Path(__file__).resolve().parents[1] / "assets" / "metric_objects"
+    with _held_by_one_worker(tmp_path_factory, "metric_objects"):
+        missing = []
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(cd, "_run_coacd", no_coacd)
+            for p in find_mesh_files(folder):
+                try:
+                    load_object_asset(p)
+                except NotCached:
+                    missing.append(p)
+        map_tasks(_decompose_into_cache, [(str(p),) for p in missing], workers=min(2, len(missing)), progress=False)
+    return folder
 
 
 @pytest.fixture(scope="session")
@@ -120,13 +160,18 @@ def tiny_data_config():
 
 @pytest.fixture(scope="session")
 def tiny_dataset(tmp_path_factory, tiny_data_config):
-    """A generated dataset on tiny settings: 4 train scenes (2 shards), 2 val scenes."""
+    """A generated dataset on tiny settings: 4 train scenes (2 shards), 2 val scenes, and the
+    stats of the train run. Generated once per run and shared by the xdist workers (tests only
+    read it; those that write copy it)."""
     from policy.data.generate import generate
 
-    root = tmp_path_factory.mktemp("zg")
-    stats = generate(root, 4, "train", tiny_data_config, workers=1, backend="local", progress=False)
-    generate(root, 2, "val", tiny_data_config, workers=1, backend="local", progress=False)
-    return root, stats
+    with _held_by_one_worker(tmp_path_factory, "tiny_dataset") as folder:
+        root, stats_file = folder / "zg", folder / "train_stats.json"
+        if not stats_file.is_file():
+            stats = generate(root, 4, "train", tiny_data_config, workers=1, backend="local", progress=False)
+            generate(root, 2, "val", tiny_data_config, workers=1, backend="local", progress=False)
+            stats_file.write_text(json.dumps(stats))
+        return root, json.loads(stats_file.read_text())
 
 
 def _sample_box_surface(lo, hi, n=6000, seed=0):

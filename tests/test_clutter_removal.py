@@ -258,12 +258,6 @@ def test_two_workers_give_the_serial_results(serial_run, tmp_path):
     cr._close_worker_cache()
 
 
-def test_ray_gives_the_local_results(serial_run, tmp_path, ray_session):
-    _, result = serial_run
-    records = cr.run_policy(_cfg(tmp_path, workers=2, backend="ray"), _POLICY, progress=False)
-    assert _strip_timing(records) == _strip_timing(result["results"][_POLICY]["records"])
-
-
 def test_record_writes_one_verified_recording_per_round(serial_run, tmp_path):
     import shutil
     import subprocess

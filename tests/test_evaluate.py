@@ -16,7 +16,6 @@ from zerograsp_env.errors import ZeroGraspError
 from zerograsp_env.evaluation.evaluate import EvalConfig, derive_config, evaluate, main
 
 SMALL = ["--width", "160", "--height", "120", "--quiet"]
-REPO = Path(__file__).resolve().parents[1]
 KEYS = {"success_rate", "first_attempt_success_rate", "mean_attempts", "objects", "policy", "seed", "wall_time_s"}
 
 
@@ -141,12 +140,12 @@ class TinyPolicy:
 '''
 
 
-def test_module_class_policy_runs_on_a_metric_object_folder(tmp_path, monkeypatch, capsys):
+def test_module_class_policy_runs_on_a_metric_object_folder(tmp_path, monkeypatch, capsys, metric_object_dir):
     (tmp_path / "tiny_policy_for_eval.py").write_text(textwrap.dedent(TINY_POLICY))
     monkeypatch.syspath_prepend(str(tmp_path))
     monkeypatch.delitem(sys.modules, "tiny_policy_for_eval", raising=False)
     js = tmp_path / "tiny.json"
-    obj_dir = REPO / "assets" / "metric_objects"
+    obj_dir = metric_object_dir
     argv = ["--policy", "tiny_policy_for_eval:TinyPolicy", "--scenes", "1", "--seed", "4", "--objects-per-scene", "1",
             "--max-attempts", "1", "--object-dir", str(obj_dir), "--object-scale", "keep", "--json", str(js), *SMALL]
     assert main(argv) == 0, capsys.readouterr().err

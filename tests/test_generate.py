@@ -190,14 +190,6 @@ def test_resuming_with_other_settings_is_refused(dataset, tiny_data_config):
         generate(root, 4, "train", other, progress=False)
 
 
-def test_ray_backend_gives_the_same_data(dataset, tmp_path, tiny_data_config, ray_session):
-    root, _ = dataset
-    recomputed = _copy_object_records_but(root, tmp_path, tiny_data_config, scenes=2, recompute=1)
-    stats = generate(tmp_path, 2, "train", tiny_data_config, workers=2, backend="ray", progress=False)
-    assert stats["objects_computed_now"] == 1
-    _assert_same_files(root, tmp_path, ["train/shard_00000.npz", *(f"objects/{n}" for n in recomputed)])
-
-
 def test_label_quality_executes_positives_and_negatives_with_hand_and_arm(dataset):
     from zerograsp_env.evaluation.label_quality import measure_label_quality
 

@@ -282,6 +282,28 @@ def test_vectorised_counts_match_a_per_point_reference_for_random_poses():
     assert n_coll.max() > 0 and n_between.max() > 0  # the case exercises both counts
 
 
+def test_counts_at_every_backoff_match_the_reference_in_small_chunks():
+    """The broad phase (the hand's envelope over all back-offs) drops no point that a box holds
+    at any back-off: dense points around the grasps, many chunks of grasps."""
+    from scipy.spatial.transform import Rotation
+
+    from zerograsp_env.hand import _count_points_in_hand
+
+    rng = np.random.default_rng(5)
+    hand = HandGeometry()
+    pts = rng.normal(0.0, 0.04, (4000, 3))
+    P = rng.uniform(-0.05, 0.05, (30, 3))
+    R = Rotation.random(30, random_state=6).as_matrix()
+    W = rng.uniform(0.01, 0.08, 30)
+    offsets = np.array([0.0, 0.01, 0.02])
+    n_coll, n_between = _count_points_in_hand(P, R, W, pts, hand, offsets, max_pairs=300)
+    for k, off in enumerate(offsets):
+        ref_coll, ref_between = _brute_force_counts(P - off * R[:, :, 0], R, W, pts, hand)
+        assert np.array_equal(n_coll[:, k], ref_coll)
+        assert np.array_equal(n_between[:, k], ref_between)
+    assert n_coll.min() < n_coll.max() and n_between.max() > 0  # grasps in and out of collision
+
+
 def test_backoff_lifts_a_grasp_out_of_the_table_and_keeps_the_object_between_the_pads():
     from zerograsp_env.hand import deepest_free_backoff
 

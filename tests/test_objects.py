@@ -45,38 +45,11 @@ def builtins(private_cache) -> dict[str, ObjectAsset]:
 
 
 @pytest.fixture(scope="module")
-def metric_assets() -> dict[str, ObjectAsset]:
-    """The shipped metric objects, decomposed into the user cache (shared with the evaluation
-    tests that run on them, so CoACD runs once per machine).
-
-    Objects whose decomposition is not cached yet (single-threaded CoACD: ~40 s for the can,
-    ~15 s for the mug) are first decomposed by two worker processes side by side; every asset
-    is then loaded here from the cache, exactly as without the warm-up."""
-    from zerograsp_env import convex_decomposition as cd
-    from zerograsp_env.parallel import map_tasks
-
-    class NotCached(Exception):
-        pass
-
-    def no_coacd(*args, **kwargs):
-        raise NotCached
-
-    assets, missing = {}, []
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(cd, "_run_coacd", no_coacd)
-        for p in find_mesh_files(METRIC_DIR):
-            try:
-                assets[p.stem] = load_object_asset(p)
-            except NotCached:
-                missing.append(p)
-    map_tasks(_decompose_into_cache, [(str(p),) for p in missing], workers=min(2, len(missing)), progress=False)
-    assets.update({p.stem: load_object_asset(p) for p in missing})
-    return assets
-
-
-def _decompose_into_cache(path: str) -> int:
-    """Load one object in a worker process for its CoACD cache entries (the asset stays there)."""
-    return len(load_object_asset(Path(path)).hulls_m)
+def metric_assets(metric_object_dir) -> dict[str, ObjectAsset]:
+    """The shipped metric objects, loaded from their decompositions in the user cache (filled
+    once per run by conftest's ``metric_object_dir``, shared with the evaluation tests that run on
+    them, so CoACD runs once per machine)."""
+    return {p.stem: load_object_asset(p) for p in find_mesh_files(metric_object_dir)}
 
 
 @pytest.fixture
