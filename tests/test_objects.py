@@ -34,7 +34,6 @@ from zerograsp_env.objects import (
     object_names_for_files,
 )
 
-METRIC_DIR = Path(__file__).resolve().parents[1] / "assets" / "metric_objects"
 NON_CONVEX_BUILTINS = ("l_block", "t_block", "u_block", "ring", "cup", "dumbbell")
 PANDA_OPENING_M = 0.08
 
@@ -216,15 +215,15 @@ def test_default_colour_is_deterministic_per_name(tmp_path, fresh_cache):
 
 
 @pytest.mark.parametrize("name", ["mug", "can", "box", "blob"])
-def test_shipped_metric_objects_load_with_keep(metric_assets, name):
+def test_shipped_metric_objects_load_with_keep(metric_assets, metric_object_dir, name):
     asset = metric_assets[name]
     _check_asset(asset, mass_range_kg=(0.03, 0.5))
-    raw = trimesh.load(METRIC_DIR / f"{name}.obj", force="mesh")
+    raw = trimesh.load(metric_object_dir / f"{name}.obj", force="mesh")
     np.testing.assert_allclose(asset.extents_m, raw.extents, atol=1e-9)  # "keep": metres kept
-    kd_line = next(l for l in (METRIC_DIR / f"{name}.mtl").read_text().splitlines() if l.startswith("Kd"))
+    kd_line = next(l for l in (metric_object_dir / f"{name}.mtl").read_text().splitlines() if l.startswith("Kd"))
     kd = [float(x) for x in kd_line.split()[1:]]
     np.testing.assert_allclose(asset.rgba[:3], kd, atol=1 / 255)
-    assert (METRIC_DIR / f"{name}.obj").stat().st_size < 200_000
+    assert (metric_object_dir / f"{name}.obj").stat().st_size < 200_000
 
 
 def test_normalize_scales_longest_extent(tmp_path, fresh_cache):
