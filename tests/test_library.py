@@ -6,6 +6,7 @@ uses the default).
 """
 
 import collections
+import dataclasses
 import json
 
 import numpy as np
@@ -21,9 +22,15 @@ from zerograsp_env.objects import ObjectLoadConfig, find_mesh_files, load_object
 pytestmark = pytest.mark.usefixtures("private_cache")
 
 
+#: The library the tests below share: 12 objects per family (the ids and meshes of the default
+#: library's first 132 objects; the splits are drawn within these). The graspability filter of
+#: all 330 default objects costs about 80 s on a cold cache (trimesh's stable poses).
+_LIBRARY = LibraryConfig(num_objects=132)
+
+
 @pytest.fixture(scope="module")
 def library():
-    return ObjectLibrary()
+    return ObjectLibrary(_LIBRARY)
 
 
 def _sample_ids(library, per_family=3):
@@ -76,11 +83,14 @@ def test_thin_parts_are_thick_enough():
 
 
 def test_ids_families_and_splits(library):
+    default = LibraryConfig()
+    assert default.num_objects >= 300 and len(default.families) >= 10  # the default: 30 per family
+    assert default.num_objects // len(default.families) >= 20
     entries = library.entries
     ids = [e.object_id for e in entries]
-    assert len(ids) == len(set(ids)) >= 300
+    assert len(ids) == len(set(ids)) == 132
     counts = collections.Counter(e.family for e in entries)
-    assert len(counts) >= 10 and min(counts.values()) >= 20
+    assert set(counts) == set(FAMILIES) and set(counts.values()) == {12}
     assert library.entry("bottle_0007").family == "bottle"
     assert library.entry("bottle_0007").index == 7
     # Splits are stratified over all objects; the graspability filter then removes the dropped
@@ -120,8 +130,8 @@ def test_meshes_are_deterministic_per_id(library):
         assert np.array_equal(mesh.vertices, mesh2.vertices) and np.array_equal(rgba, rgba2)
         mesh3, _ = other_seed.mesh(oid)
         assert mesh3.vertices.shape != mesh.vertices.shape or not np.allclose(mesh3.vertices, mesh.vertices)
-    assert ObjectLibrary().ids("test") == library.ids("test")
-    assert ObjectLibrary(LibraryConfig(seed=1)).ids("test") != library.ids("test")
+    assert ObjectLibrary(_LIBRARY).ids("test") == library.ids("test")
+    assert ObjectLibrary(dataclasses.replace(_LIBRARY, seed=1)).ids("test") != library.ids("test")
 
 
 def test_sampled_meshes_are_watertight_and_sized(library):
@@ -132,7 +142,7 @@ def test_sampled_meshes_are_watertight_and_sized(library):
         assert mesh.is_watertight, oid
         assert mesh.volume > 0.0, oid
         assert 0.03 <= mesh.extents.max() <= 0.25, oid
-    # 330 distinct shapes: no two share their volume (cheap proxy for "different mesh").
+    # 132 distinct shapes (fewer once dropped): no two share their volume (cheap proxy for "different mesh").
     volumes = {round(library.mesh(oid)[0].volume, 12) for oid in library.ids()}
     assert len(volumes) == len(library.ids())
 
