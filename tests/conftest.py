@@ -39,16 +39,18 @@ def _decompose_into_cache(path: str) -> int:
     return len(load_object_asset(Path(path)).hulls_m)
 
 
-@pytest.fixture(scope="session")
-def metric_object_dir(tmp_path_factory):
-    """The folder of the shipped metric objects, their convex decompositions in the user cache
-    (so CoACD runs once per machine, and one xdist worker at a time checks and fills them: once
-    per run, for the object tests and the evaluation tests that run on them).
+def _builtin_into_cache(name: str) -> int:
+    """Load one built-in object in a worker process for its CoACD cache entries."""
+    from zerograsp_env.builtin_objects import builtin_object_asset
 
-    Objects whose decomposition is not cached yet (single-threaded CoACD: ~40 s for the can,
-    ~15 s for the mug) are decomposed by two worker processes side by side."""
+    return len(builtin_object_asset(name).hulls_m)
+
+
+def _fill_decomposition_cache(tmp_path_factory, name, load, tasks) -> None:
+    """Run ``load(*task)`` for every task whose convex decomposition is in the user cache, and
+    the others in two worker processes side by side; one xdist worker at a time (``name``: the
+    lock), so that CoACD runs once per machine and not in both xdist workers at once."""
     from zerograsp_env import convex_decomposition as cd
-    from zerograsp_env.objects import find_mesh_files, load_object_asset
     from zerograsp_env.parallel import map_tasks
 
     class NotCached(Exception):
@@ -57,17 +59,42 @@ def metric_object_dir(tmp_path_factory):
     def no_coacd(*args, **kwargs):
         raise NotCached
 
-    folder = Path(__file__).resolve().parents[1] / "assets" / "metric_objects"
-    with _held_by_one_worker(tmp_path_factory, "metric_objects"):
+    with _held_by_one_worker(tmp_path_factory, name):
         missing = []
         with pytest.MonkeyPatch.context() as mp:
             mp.setattr(cd, "_run_coacd", no_coacd)
-            for p in find_mesh_files(folder):
+            for task in tasks:
                 try:
-                    load_object_asset(p)
+                    load(*task)
                 except NotCached:
-                    missing.append(p)
-        map_tasks(_decompose_into_cache, [(str(p),) for p in missing], workers=min(2, len(missing)), progress=False)
+                    missing.append(task)
+        map_tasks(load, missing, workers=min(2, len(missing)), progress=False)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def builtin_objects_decomposed(tmp_path_factory):
+    """The built-in objects' decompositions in the user cache before any test runs. Most env
+    tests reset scenes of built-in objects; on a cold cache both xdist workers would otherwise
+    run CoACD on the same objects at the same time (about 20 s each, measured on 2 cores)."""
+    from zerograsp_env.builtin_objects import builtin_object_names
+
+    _fill_decomposition_cache(tmp_path_factory, "builtin_objects", _builtin_into_cache,
+                              [(n,) for n in builtin_object_names()])
+
+
+@pytest.fixture(scope="session")
+def metric_object_dir(tmp_path_factory):
+    """The folder of the shipped metric objects, their convex decompositions in the user cache
+    (so CoACD runs once per machine, and one xdist worker at a time checks and fills them: once
+    per run, for the object tests and the evaluation tests that run on them).
+
+    Objects whose decomposition is not cached yet (single-threaded CoACD: ~40 s for the can,
+    ~15 s for the mug) are decomposed by two worker processes side by side."""
+    from zerograsp_env.objects import find_mesh_files
+
+    folder = Path(__file__).resolve().parents[1] / "assets" / "metric_objects"
+    _fill_decomposition_cache(tmp_path_factory, "metric_objects", _decompose_into_cache,
+                              [(str(p),) for p in find_mesh_files(folder)])
     return folder
 
 
@@ -168,8 +195,9 @@ def tiny_dataset(tmp_path_factory, tiny_data_config):
     with _held_by_one_worker(tmp_path_factory, "tiny_dataset") as folder:
         root, stats_file = folder / "zg", folder / "train_stats.json"
         if not stats_file.is_file():
-            stats = generate(root, 4, "train", tiny_data_config, workers=1, backend="local", progress=False)
-            generate(root, 2, "val", tiny_data_config, workers=1, backend="local", progress=False)
+            # two processes: the other xdist worker often waits for this dataset meanwhile
+            stats = generate(root, 4, "train", tiny_data_config, workers=2, backend="local", progress=False)
+            generate(root, 2, "val", tiny_data_config, workers=2, backend="local", progress=False)
             stats_file.write_text(json.dumps(stats))
         return root, json.loads(stats_file.read_text())
 

@@ -39,7 +39,9 @@ PANDA_OPENING_M = 0.08
 
 
 @pytest.fixture(scope="module")
-def builtins(private_cache) -> dict[str, ObjectAsset]:
+def builtins() -> dict[str, ObjectAsset]:
+    """The built-in objects through the user cache, which the env tests fill anyway: their
+    decompositions are computed once per machine, not again for this module."""
     return {a.name: a for a in builtin_object_assets()}
 
 
