@@ -5,6 +5,10 @@ x = approach, y = closing, z = x × y. For every grasp the reconstructed points 
 inside the closing slab (``|z| <= finger_height / 2``, ``|y| <= width / 2 + max_gap``, ``x``
 within ``max_depth_shift`` of the pads) are the candidates for contact:
 
+* side shift (not in the paper; ``max_side_shift_m``): first the TCP moves along z, by at most
+  20 mm, to the middle of the object's extent between the fingers (within ``side_window_m``),
+  so that a grasp decoded off a can's axis closes across it, on contacts facing the fingers;
+  on the dev rounds this raised GSR by 4.9 points [2.1, 7.7] (docs/clutter_removal.md);
 * contacts ``c_L`` / ``c_R``: the points closest to the left (+y) / right (-y) finger, i.e. the
   largest / smallest ``y`` of the slab; fewer than ``min_points`` slab points: ``empty``;
 * the grasp is re-centred between the contacts along y (the Panda's fingers close
@@ -50,6 +54,11 @@ class ContactRefinementConfig:
         min_points: Fewer slab points than this: ``empty`` (the paper's 10-point rule).
         min_quality: Contact quality below this: ``not_antipodal`` (cos(atan(0.5)) = 0.89 is
             force closure at friction 0.5; with normals only).
+        max_side_shift_m: Largest move of the TCP along the pads' face normal z (0 = off). The
+            object's points between the fingers within ``side_window_m`` of the TCP along z
+            give its extent there; the TCP moves to the middle of it before the contacts are
+            found, so that the pads close across a round object's axis, not off it.
+        side_window_m: Half-width along z of the window that measures that extent.
         hand: Finger geometry (height of the slab, pad length).
     """
 
@@ -60,6 +69,8 @@ class ContactRefinementConfig:
     max_span_m: float = 0.074
     min_points: int = 10
     min_quality: float = 0.5
+    max_side_shift_m: float = 0.02
+    side_window_m: float = 0.05
     hand: HandGeometry = field(default_factory=HandGeometry)
 
 
@@ -155,11 +166,20 @@ def refine_grasps(
             Rg = R[sel]
             # (g, N) coordinates of the points in the grasps' frames, one matrix product per axis
             qx, qy, qz = ((cloud @ Rg[:, :, c].T).T - np.einsum("gk,gk->g", P[sel], Rg[:, :, c])[:, None] for c in range(3))
+            side = np.zeros(len(sel))
+            if cfg.max_side_shift_m > 0:  # centre the pads on the object's extent along z
+                between = ((np.abs(qy) <= W[sel][:, None] / 2 + cfg.max_gap_m) & (qx >= x_lo) & (qx <= x_hi)
+                           & (np.abs(qz) <= cfg.side_window_m))
+                has = between.any(1)
+                z_hi, z_lo = np.where(between, qz, -np.inf).max(1), np.where(between, qz, np.inf).min(1)
+                z_mid = 0.5 * (np.where(has, z_hi, 0.0) + np.where(has, z_lo, 0.0))
+                side = np.clip(z_mid, -cfg.max_side_shift_m, cfg.max_side_shift_m)
+                qz = qz - side[:, None]
             inside = ((np.abs(qz) <= half_h) & (np.abs(qy) <= W[sel][:, None] / 2 + cfg.max_gap_m)
                       & (qx >= x_lo) & (qx <= x_hi))
             n_slab[sel] = inside.sum(1)
             ok = n_slab[sel] >= cfg.min_points
-            sel, qx, qy, inside, Rg = sel[ok], qx[ok], qy[ok], inside[ok], Rg[ok]
+            sel, qx, qy, inside, Rg, side = sel[ok], qx[ok], qy[ok], inside[ok], Rg[ok], side[ok]
             if not len(sel):
                 continue
             y_left = np.where(inside, qy, -np.inf).max(1)
@@ -177,7 +197,7 @@ def refine_grasps(
             gap = 0.5 * (W[sel] - s)  # dW after re-centring (equal on both sides)
             width = s + 2.0 * np.clip(gap, cfg.min_gap_m, cfg.max_gap_m)
             shift = np.clip(z_contact, -cfg.max_depth_shift_m, cfg.max_depth_shift_m)
-            out_P[sel] = P[sel] + centre[:, None] * Rg[:, :, 1] + shift[:, None] * Rg[:, :, 0]
+            out_P[sel] = P[sel] + centre[:, None] * Rg[:, :, 1] + shift[:, None] * Rg[:, :, 0] + side[:, None] * Rg[:, :, 2]
             out_W[sel], span[sel], dshift[sel], cshift[sel] = width, s, shift, centre
             reason[sel] = np.where(s > cfg.max_span_m, "too_wide", np.where(quality[sel] < cfg.min_quality, "not_antipodal", ""))
     return RefinedGrasps(out_P, out_W, span, dshift, cshift, n_slab, quality, reason)

@@ -86,3 +86,26 @@ def test_contact_quality_from_normals(sample_box_surface):
     assert out.valid[0]
     out = refine_grasps(P[None], R[None], [0.07], turned)  # without normals: no quality test
     assert np.isnan(out.quality[0])
+
+
+def test_side_shift_centres_the_pads_on_a_round_object(rng):
+    """A cylinder of radius 3 cm whose axis runs along the approach, 20 mm off the TCP along the
+    pads' normal z: without the side shift the fingers (22 mm high) close on a chord, on contacts
+    17 deg or more off the closing axis; with it they move onto the axis and close on the
+    diameter. Centred on the cylinder, the shift stays 0."""
+    theta = rng.uniform(0, 2 * np.pi, 20000)
+    x = rng.uniform(-0.03, 0.03, theta.size)
+    axis_z = 0.02
+    cylinder = _in_world(np.c_[x, 0.03 * np.cos(theta), axis_z + 0.03 * np.sin(theta)])
+    plain = refine_grasps(P[None], R[None], [0.07], cylinder, config=ContactRefinementConfig(max_side_shift_m=0.0))
+    shifted = refine_grasps(P[None], R[None], [0.07], cylinder)  # the default: up to 20 mm
+    assert plain.valid[0] and shifted.valid[0]
+    assert plain.contact_span_m[0] < 0.058  # a chord 9 mm or more off the axis
+    assert shifted.contact_span_m[0] == pytest.approx(0.06, abs=1.5e-3)  # the diameter
+    tcp_z = (shifted.positions_m[0] - P) @ R[:, 2]
+    assert tcp_z == pytest.approx(axis_z, abs=2e-3)
+    capped = refine_grasps(P[None], R[None], [0.07], cylinder, config=ContactRefinementConfig(max_side_shift_m=0.005))
+    assert (capped.positions_m[0] - P) @ R[:, 2] == pytest.approx(0.005, abs=1e-9)
+    on_axis = _in_world(np.c_[x, 0.03 * np.cos(theta), 0.03 * np.sin(theta)])
+    centred = refine_grasps(P[None], R[None], [0.07], on_axis)
+    assert abs((centred.positions_m[0] - P) @ R[:, 2]) < 1e-3
