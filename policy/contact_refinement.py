@@ -8,7 +8,8 @@ within ``max_depth_shift`` of the pads) are the candidates for contact:
 * side shift (not in the paper; ``max_side_shift_m``): first the TCP moves along z, by at most
   20 mm, to the middle of the object's extent between the fingers (within ``side_window_m``),
   so that a grasp decoded off a can's axis closes across it, on contacts facing the fingers;
-  on the dev rounds this raised GSR by 4.9 points [2.1, 7.7] (docs/clutter_removal.md);
+  on the dev rounds this raised GSR by 4.9 points [2.1, 7.7], on the test sets it was level
+  (+1.2 packed, +3.5 pile; docs/clutter_removal.md);
 * contacts ``c_L`` / ``c_R``: the points closest to the left (+y) / right (-y) finger, i.e. the
   largest / smallest ``y`` of the slab; fewer than ``min_points`` slab points: ``empty``;
 * the grasp is re-centred between the contacts along y (the Panda's fingers close
