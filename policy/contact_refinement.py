@@ -167,17 +167,16 @@ def refine_grasps(
             Rg = R[sel]
             # (g, N) coordinates of the points in the grasps' frames, one matrix product per axis
             qx, qy, qz = ((cloud @ Rg[:, :, c].T).T - np.einsum("gk,gk->g", P[sel], Rg[:, :, c])[:, None] for c in range(3))
+            jaws = (np.abs(qy) <= W[sel][:, None] / 2 + cfg.max_gap_m) & (qx >= x_lo) & (qx <= x_hi)
             side = np.zeros(len(sel))
             if cfg.max_side_shift_m > 0:  # centre the pads on the object's extent along z
-                between = ((np.abs(qy) <= W[sel][:, None] / 2 + cfg.max_gap_m) & (qx >= x_lo) & (qx <= x_hi)
-                           & (np.abs(qz) <= cfg.side_window_m))
+                between = jaws & (np.abs(qz) <= cfg.side_window_m)
                 has = between.any(1)
                 z_hi, z_lo = np.where(between, qz, -np.inf).max(1), np.where(between, qz, np.inf).min(1)
                 z_mid = 0.5 * (np.where(has, z_hi, 0.0) + np.where(has, z_lo, 0.0))
                 side = np.clip(z_mid, -cfg.max_side_shift_m, cfg.max_side_shift_m)
                 qz = qz - side[:, None]
-            inside = ((np.abs(qz) <= half_h) & (np.abs(qy) <= W[sel][:, None] / 2 + cfg.max_gap_m)
-                      & (qx >= x_lo) & (qx <= x_hi))
+            inside = jaws & (np.abs(qz) <= half_h)
             n_slab[sel] = inside.sum(1)
             ok = n_slab[sel] >= cfg.min_points
             sel, qx, qy, inside, Rg, side = sel[ok], qx[ok], qy[ok], inside[ok], Rg[ok], side[ok]
