@@ -29,6 +29,11 @@ in; ranked grasps and per-object reconstructions out; nothing else is read):
    grasp that IK and the executor's line plans can reach
    (:meth:`zerograsp_env.reachability.ReachabilityChecker.first_reachable`).
 
+Steps 5-8 run on demand (:class:`policy.grasp_nms.RankedGrasps`): candidates are checked best
+score first, in growing chunks, only until the grasps asked for are settled. Every factor of
+steps 5-7 is at most 1, so the ranking is the same as checking every candidate; a decision in
+hand mode (the first grasp) checks about half of them.
+
 This module holds the pipeline and the policy; its parameters are
 :class:`policy.zerograsp_config.ZeroGraspConfig` (re-exported here).
 
@@ -59,7 +64,7 @@ from zerograsp_env.reachability import ReachabilityChecker
 
 from .contact_refinement import refine_grasps
 from .grasp_decoding import GraspCandidates, decode_grasps
-from .grasp_nms import grasp_nms
+from .grasp_nms import RankedGrasps
 from .memory import RepeatMemory
 from .observation import scene_from_arrays
 from .perception import voxel_downsample
@@ -74,25 +79,28 @@ WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 class ZeroGraspPrediction:
     """What :meth:`ZeroGraspPolicy.predict` returns (world frame, metres).
 
+    The ranking is computed on demand (:class:`policy.grasp_nms.RankedGrasps`): ``ranking[0]``
+    collision-checks only the candidates needed to settle the best grasp, while ``grasps``,
+    ``grasp_rows`` and ``labels`` settle the whole ranking (``max_ranked`` grasps).
+
     Attributes:
-        grasp_rows: (G, 17) GraspNet rows, best first (column 16 = mask label of the object).
-        grasps: The same G grasps as :class:`zerograsp_env.grasp.Grasp` (TCP convention).
-        labels: (G,) mask label of each grasp's object.
+        ranking: The ranked grasps, best first (TCP convention), settled on demand.
+        object_labels: (O,) mask label of each object (the policy's object order).
         reconstructions: Per object ``{"label", "points_world_m" (M, 3), "normals_world" (M, 3),
             "observed_world_m" (P, 3)}``.
         masks: (H, W) int32 instance labels used (0 = background).
         decoded: Grasps before refinement (for display), best first.
         refined: Grasps after refinement, before collision checks (for display).
-        rejected: ``[(grasp, reason), ...]``: empty, too_wide, collision, unstable.
-        timings: Seconds per stage.
-        counts: Grasps per stage.
+        rejected: ``[(grasp, reason), ...]``: empty, too_wide, collision, ... (of the candidates
+            checked so far).
+        timings: Seconds per stage (``collision_s`` grows as the ranking is settled).
+        counts: Grasps per stage (``collision_checked``, ``collision``, ``ranked``: so far).
         twin_free: Collision test of a grasp's finger-swapped twin against the same obstacles
             (the hand model is not symmetric under the swap); None without a collision check.
     """
 
-    grasp_rows: np.ndarray
-    grasps: list[Grasp]
-    labels: np.ndarray
+    ranking: RankedGrasps
+    object_labels: np.ndarray
     reconstructions: list[dict]
     masks: np.ndarray
     decoded: list[Grasp] = field(default_factory=list)
@@ -101,6 +109,21 @@ class ZeroGraspPrediction:
     timings: dict = field(default_factory=dict)
     counts: dict = field(default_factory=dict)
     twin_free: Callable[[Grasp], bool] | None = None
+
+    @property
+    def grasps(self) -> list[Grasp]:
+        """All ranked grasps, best first."""
+        return self.ranking.all().grasps()
+
+    @property
+    def grasp_rows(self) -> np.ndarray:
+        """(G, 17) GraspNet rows of all ranked grasps, best first (column 16 = mask label of the object)."""
+        return self.ranking.all().graspnet_rows(self.object_labels)
+
+    @property
+    def labels(self) -> np.ndarray:
+        """(G,) mask label of each ranked grasp's object."""
+        return self.object_labels[self.ranking.all().object_index]
 
 
 class ZeroGraspPolicy:
@@ -200,7 +223,8 @@ class ZeroGraspPolicy:
         rng = np.random.default_rng([self._seed, key])
         scene = scene_from_arrays(rgb, depth, seg, K, cfg.max_points_per_object, cfg.min_object_pixels, rng)
         counts["objects"] = len(scene["objects"])
-        empty = ZeroGraspPrediction(np.zeros((0, 17)), [], np.zeros(0, np.int64), [], seg, timings=timings, counts=counts)
+        empty = ZeroGraspPrediction(RankedGrasps(GraspCandidates.concatenate([]), None, cfg.max_ranked),
+                                    np.zeros(0, np.int64), [], seg, timings=timings, counts=counts)
         if not scene["objects"]:
             timings["total_s"] = time.perf_counter() - t0
             return empty
@@ -233,9 +257,9 @@ class ZeroGraspPolicy:
         decoded_out = cand.subset(np.argsort(-cand.scores)[:50]).grasps()
         rejected: list[tuple[Grasp, str]] = []
 
-        def reject(sel: np.ndarray, reason: str) -> None:
+        def reject(c: GraspCandidates, sel: np.ndarray, reason: str) -> None:
             for i in np.flatnonzero(sel)[:20]:
-                rejected.append((cand.subset([i]).grasps()[0], reason))
+                rejected.append((c.subset([i]).grasps()[0], reason))
             counts[reason] = counts.get(reason, 0) + int(np.sum(sel))
 
         # ---- contact refinement
@@ -247,7 +271,7 @@ class ZeroGraspPolicy:
             if cfg.contact_quality:
                 cand.scores = cand.scores * np.clip(np.nan_to_num(ref.quality, nan=0.0), 0.0, 1.0)
             for reason in ("empty", "too_wide", "not_antipodal"):
-                reject(ref.reason == reason, reason)
+                reject(cand, ref.reason == reason, reason)
             cand = cand.subset(ref.valid)
             # deeper than the contacts' mean depth: more of the pads on the object (the
             # collision back-offs take it back where the hand would meet the table or a neighbour)
@@ -256,72 +280,69 @@ class ZeroGraspPolicy:
         refined_out = cand.subset(np.argsort(-cand.scores)[:50]).grasps()
         timings["refine_s"] = time.perf_counter() - t2
 
-        # ---- collision
-        t3 = time.perf_counter()
+        # ---- collision, stability over shape samples, repeat penalty, NMS: on demand, best first
         observed = depth_to_points_world(depth, K, T)  # row-major order of depth > 0
         obj_or_high = (seg[depth > 0] > 0) | (observed[:, 2] > cfg.table_height_m + 0.01)
         observed = observed[obj_or_high]
+        recon_points = [r["points_world_m"] for r in recons]
+        if cfg.collision == "depth":
+            obstacles = voxel_downsample(observed, cfg.depth_voxel_m)[0]
+        else:
+            obstacles = np.concatenate([*recon_points, observed[:: cfg.observed_stride]])
+        sample_obstacles = [] if cfg.collision != "reconstruction" or cfg.stability_weight <= 0 else [
+            np.concatenate([*[transform_points(p["points_m"], T) for p in s], observed[:: cfg.observed_stride]])
+            for s in samples]
 
-        depth_obstacles = voxel_downsample(observed, cfg.depth_voxel_m)[0] if cfg.collision == "depth" else None
-
-        def check_arrays(positions_m, rotations, widths_m, shapes: list[np.ndarray], backoffs_m=(0.0,)):
-            """Hand boxes (opened by the executor's margin) against ``shapes`` + observed points."""
-            if depth_obstacles is not None:
-                obstacles = depth_obstacles
-            else:
-                obstacles = np.concatenate([*shapes, observed[:: cfg.observed_stride]])
+        def check_arrays(positions_m, rotations, widths_m, points_m: np.ndarray, backoffs_m=(0.0,)):
+            """Hand boxes (opened by the executor's margin) against ``points_m`` and the table."""
             return deepest_free_backoff(
-                positions_m, rotations, np.minimum(widths_m + self._exec.open_margin_m, MAX_OPENING_M), obstacles,
+                positions_m, rotations, np.minimum(widths_m + self._exec.open_margin_m, MAX_OPENING_M), points_m,
                 backoffs_m, table_height_m=cfg.table_height_m, max_points_in_collision=cfg.max_points_in_collision,
                 min_points_between_fingers=cfg.min_points_between_fingers)
 
-        def check(c: GraspCandidates, shapes: list[np.ndarray], backoffs_m=(0.0,)):
-            return check_arrays(c.positions_m, c.rotations, c.widths_m, shapes, backoffs_m)
-
         def twin_free(g: Grasp) -> bool:
-            res = check_arrays(g.position_world_m[None], g.rotation_world[None], np.array([g.width_m]),
-                               [r["points_world_m"] for r in recons])
+            res = check_arrays(g.position_world_m[None], g.rotation_world[None], np.array([g.width_m]), obstacles)
             return not res.collides[0]
 
-        if cfg.collision != "none" and len(cand):
-            # Deepest collision-free TCP per candidate: back off along the approach until the
-            # hand clears the scene and the table, as long as the object stays between the pads.
-            res = check(cand, [r["points_world_m"] for r in recons], cfg.collision_backoffs_m)
-            reject(res.collides, "collision")
-            reject(res.empty, "empty")
-            cand.positions_m = cand.positions_m - res.backoff_m[:, None] * cand.rotations[:, :, 0]
-            cand.scores = cand.scores * (1.0 - cfg.backoff_penalty_per_m * res.backoff_m)
-            counts["backed_off"] = int(np.sum(res.free & (res.backoff_m > 0)))
-            cand = cand.subset(res.free)
-        timings["collision_s"] = time.perf_counter() - t3
+        timings["collision_s"] = 0.0
+        counts["collision_checked"] = 0
 
-        # ---- stability over shape samples
-        t4 = time.perf_counter()
-        if samples and len(cand) and cfg.collision == "reconstruction" and cfg.stability_weight > 0:
-            order = np.argsort(-cand.scores, kind="stable")[: 3 * cfg.max_ranked]
-            cand = cand.subset(order)
-            ok = np.zeros(len(cand))
-            for s in samples:
-                res = check(cand, [transform_points(p["points_m"], T) for p in s])
-                ok += res.free
-            stability = ok / len(samples)
-            cand.scores = cand.scores * (1.0 - cfg.stability_weight + cfg.stability_weight * stability)
-            counts["unstable"] = int(np.sum(stability < 1.0))
-        timings["samples_check_s"] = time.perf_counter() - t4
+        def finish(c: GraspCandidates) -> tuple[np.ndarray, GraspCandidates]:
+            """Collision check with back-offs, shape-sample stability and repeat penalty of a
+            chunk of candidates; every factor is <= 1 (see :class:`policy.grasp_nms.RankedGrasps`)."""
+            t_start = time.perf_counter()
+            kept = np.ones(len(c), dtype=bool)
+            if cfg.collision != "none":
+                # Deepest collision-free TCP per candidate: back off along the approach until the
+                # hand clears the scene and the table, as long as the object stays between the pads.
+                res = check_arrays(c.positions_m, c.rotations, c.widths_m, obstacles, cfg.collision_backoffs_m)
+                reject(c, res.collides, "collision")
+                reject(c, res.empty, "empty")
+                c.positions_m = c.positions_m - res.backoff_m[:, None] * c.rotations[:, :, 0]
+                c.scores = c.scores * (1.0 - cfg.backoff_penalty_per_m * res.backoff_m)
+                counts["backed_off"] = counts.get("backed_off", 0) + int(np.sum(res.free & (res.backoff_m > 0)))
+                kept = res.free
+                c = c.subset(kept)
+            if sample_obstacles and len(c):
+                ok = np.zeros(len(c))
+                for points_m in sample_obstacles:
+                    ok += check_arrays(c.positions_m, c.rotations, c.widths_m, points_m).free
+                stability = ok / len(sample_obstacles)
+                c.scores = c.scores * (1.0 - cfg.stability_weight + cfg.stability_weight * stability)
+                counts["unstable"] = counts.get("unstable", 0) + int(np.sum(stability < 1.0))
+            if len(self._memory) and len(c):
+                c.scores, repeats = self._memory.penalise(c.scores, c.positions_m, c.rotations)
+                counts["repeats_penalised"] = counts.get("repeats_penalised", 0) + int(repeats.sum())
+            counts["collision_checked"] += len(kept)
+            timings["collision_s"] += time.perf_counter() - t_start
+            return kept, c
 
-        # ---- re-planning memory, NMS
-        if len(self._memory) and len(cand):
-            cand.scores, repeats = self._memory.penalise(cand.scores, cand.positions_m, cand.rotations)
-            counts["repeats_penalised"] = int(repeats.sum())
-        keep = grasp_nms(cand.positions_m, cand.rotations, cand.scores, cand.object_index,
-                         cfg.nms_translation_m, cfg.nms_rotation_deg, max_keep=cfg.max_ranked)
-        cand = cand.subset(keep)
-        counts["ranked"] = len(cand)
+        ranking = RankedGrasps(cand, finish, cfg.max_ranked, cfg.nms_translation_m, cfg.nms_rotation_deg)
         timings["total_s"] = time.perf_counter() - t0
         return ZeroGraspPrediction(
-            grasp_rows=cand.graspnet_rows(labels), grasps=cand.grasps(), labels=labels[cand.object_index],
-            reconstructions=recons, masks=seg, decoded=decoded_out, refined=refined_out, rejected=rejected,
-            timings=timings, counts=counts, twin_free=None if cfg.collision == "none" else twin_free,
+            ranking=ranking, object_labels=labels, reconstructions=recons, masks=seg, decoded=decoded_out,
+            refined=refined_out, rejected=rejected, timings=timings, counts=counts,
+            twin_free=None if cfg.collision == "none" else twin_free,
         )
 
     def _predict_obs(self, obs: dict) -> ZeroGraspPrediction:
@@ -347,23 +368,28 @@ class ZeroGraspPolicy:
         qpos = np.asarray(obs["robot_qpos"], dtype=float).reshape(-1)
         if len(qpos) < 7:
             raise ValueError(f"robot_qpos: expected shape (9,), found {qpos.shape}")
+        checking_s_before = pred.timings.setdefault("collision_s", 0.0)
         index, chosen, unreachable = self._reach.first_reachable(
-            pred.grasps, qpos[:7], cfg.max_ik_checks, cfg.max_line_checks, twin_free=pred.twin_free,
+            pred.ranking, qpos[:7], cfg.max_ik_checks, cfg.max_line_checks, twin_free=pred.twin_free,
             robot=obs.get("robot", "panda"))
-        chosen_label = None if index is None else int(pred.labels[index])
-        pred.timings["ik_s"] = time.perf_counter() - t0
+        checking_s = pred.timings["collision_s"]
+        ranked = pred.ranking.settled()
+        pred.counts["ranked"] = len(ranked)
+        chosen_label = None if index is None else int(pred.object_labels[ranked.object_index[index]])
+        elapsed_s = time.perf_counter() - t0
+        pred.timings["ik_s"] = elapsed_s - (checking_s - checking_s_before)
         fallback = chosen is None
         if fallback:
             chosen = fallback_grasp(obs, pred.masks)
         if chosen is not None:
             self._memory.remember(chosen)
         pred.counts["ik_unreachable"] = len(unreachable)
-        pred.timings["total_s"] = pred.timings.get("total_s", 0.0) + pred.timings["ik_s"]
+        pred.timings["total_s"] = pred.timings.get("total_s", 0.0) + elapsed_s
         rejected = pred.rejected + [(g, "ik_unreachable") for g in unreachable[:20]]
         obstacles = np.concatenate([r["points_world_m"] for r in pred.reconstructions]) if pred.reconstructions else None
         return PolicyOutput(
             grasp=chosen,
-            candidates=pred.grasps,
+            candidates=ranked.grasps(),
             rejected=rejected,
             points_world_m=obstacles,
             debug={

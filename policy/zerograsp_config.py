@@ -107,6 +107,12 @@ class ZeroGraspConfig:
             raise ZeroGraspError(f"collision must be one of {list(COLLISION_MODES)}, found {self.collision!r}")
         if self.num_shape_samples < 0:
             raise ZeroGraspError(f"num_shape_samples must be >= 0, found {self.num_shape_samples}")
+        # the ranking settles on demand because these factors only lower a score (policy.grasp_nms.RankedGrasps)
+        for name in ("stability_weight", "repeat_penalty"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ZeroGraspError(f"{name} must lie in [0, 1], found {getattr(self, name)}")
+        if self.backoff_penalty_per_m < 0:
+            raise ZeroGraspError(f"backoff_penalty_per_m must be >= 0, found {self.backoff_penalty_per_m}")
 
     @property
     def repeat(self) -> RepeatConfig:

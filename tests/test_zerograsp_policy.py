@@ -363,3 +363,27 @@ def test_extra_depth_moves_the_refined_tcp_along_the_approach(stub_policy):
     raw = stub_policy(num_shape_samples=0, collision="none", refine=False, extra_depth_m=0.0).predict(*args)
     raw_deep = stub_policy(num_shape_samples=0, collision="none", refine=False, extra_depth_m=0.012).predict(*args)
     np.testing.assert_allclose(raw.grasp_rows, raw_deep.grasp_rows)
+
+
+def test_a_decision_collision_checks_only_what_its_grasp_needs():
+    """In hand mode the first grasp of the ranking is settled from part of the candidates, and it is
+    the grasp that checking every candidate ranks first (policy.grasp_nms.RankedGrasps)."""
+    import gymnasium as gym
+
+    import zerograsp_env  # noqa: F401
+    from zerograsp_env.grasp import actions_from_graspnet_array
+    from zerograsp_env.policies import make_policy
+
+    env = gym.make("ZeroGraspPick-v0", num_objects=4)
+    obs, _ = env.reset(seed=4)
+    env.close()
+    policy = make_policy("zerograsp")
+    out = policy.act({**obs, "robot": "hand"})
+    lazy = out.debug["counts"]
+    policy.reset()
+    pred = policy.predict(obs["rgb"], obs["depth"], obs["intrinsics"], obs["cam_to_world"], obs["segmentation"])
+    rows = pred.grasp_rows  # the whole ranking: every candidate needed is checked
+    assert lazy["collision_checked"] < pred.counts["collision_checked"]
+    np.testing.assert_allclose(actions_from_graspnet_array(rows)[0, :3], out.grasp.position_world_m, atol=1e-9)
+    assert out.grasp.score == pytest.approx(rows[0, 0])
+    assert len(out.candidates) <= len(rows)

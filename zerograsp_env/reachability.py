@@ -10,6 +10,7 @@ the grasp and the vertical lift, for either of the two 180-degree-symmetric hand
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -110,7 +111,8 @@ class ReachabilityChecker:
         clutter-removal protocol) every pose is reachable: the first grasp is returned as is.
 
         Args:
-            grasps: Candidates, best first (world frame, TCP convention).
+            grasps: Candidates, best first (world frame, TCP convention); iterated, never
+                sliced or measured, so a lazily ranked sequence settles only what is tried.
             q_now_rad: (7,) (or (9,), fingers ignored) current joint angles [rad].
             max_checks: Try at most this many (None: all).
             max_full_checks: The first this many tried get full line plans (``full=True`` of
@@ -124,14 +126,15 @@ class ReachabilityChecker:
             candidates found unreachable before it, in order.
         """
         if robot == "hand":
-            return (0, grasps[0], []) if len(grasps) else (None, None, [])
+            first = next(iter(grasps), None)
+            return (None, None, []) if first is None else (0, first, [])
         if robot != "panda":
             raise ValueError(f"unknown robot {robot!r}; valid: 'panda', 'hand'")
-        limit = len(grasps) if max_checks is None else max_checks
-        full_limit = limit if max_full_checks is None else max_full_checks
+        full_limit = max_checks if max_full_checks is None else max_full_checks
         unreachable: list[Grasp] = []
-        for i, g in enumerate(grasps[:limit]):
-            ok = self.reachable(g, q_now_rad, full=i < full_limit, twin_free=twin_free)
+        for i, g in enumerate(itertools.islice(grasps, max_checks)):  # lazily: a ranking may settle on demand
+            full = full_limit is None or i < full_limit
+            ok = self.reachable(g, q_now_rad, full=full, twin_free=twin_free)
             if ok is not None:
                 return i, ok, unreachable
             unreachable.append(g)

@@ -75,8 +75,8 @@ class TransformerBlock(nn.Module):
     def attention(self, x: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
         """Self-attention among the tokens ``x`` (T, C) of ONE scene."""
         t, c = x.shape
-        q, k, v = self.qkv(x).view(t, 3, self.heads, c // self.heads).permute(1, 2, 0, 3)  # 3 x (H, T, hd)
-        q, k = self.rope(q, cos, sin), self.rope(k, cos, sin)
+        qkv = self.qkv(x).view(t, 3, self.heads, c // self.heads).permute(1, 2, 0, 3)  # (3, H, T, hd)
+        (q, k), v = self.rope(qkv[:2], cos, sin), qkv[2]  # queries and keys rotated in one pass
         y = F.scaled_dot_product_attention(q[None], k[None], v[None])[0]  # (H, T, hd)
         return self.proj(y.transpose(0, 1).reshape(t, c))
 

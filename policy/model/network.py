@@ -339,7 +339,8 @@ class ZeroGraspNet(nn.Module):
         prob = out["logits"][fin][idx].sigmoid()
         centers, obj = node_centers_m(octree, fin, batch.centers_m, batch.half_size_m, nempty=True)
         keep = prob >= 0.5  # octree_split keeps one node even when none is predicted
-        pick = {k: out[k][idx][keep] for k in PREDICTED_FIELDS}
+        rows = idx[keep]
+        pick = {k: out[k][rows] for k in PREDICTED_FIELDS}
         centers, obj, prob = centers[keep], obj[keep], prob[keep]
         approach, closing = pick["approach"], pick["closing"]
         fields = {
