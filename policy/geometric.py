@@ -107,7 +107,7 @@ class GeometricPolicy:
 
     def __init__(self, config: GeometricConfig = GeometricConfig(), seed: int = 0):
         self.config = config
-        self._reach = ReachabilityChecker(line_check_dt_s=config.line_check_dt_s)
+        self._reach = ReachabilityChecker()
         self._memory = RepeatMemory(config.repeat)
         self._seed = int(seed)
         self.reset(seed)

@@ -60,7 +60,6 @@ class GeometricConfig:
         max_ik_checks: Collision-free candidates (best first) tried with IK.
         max_line_checks: Candidates whose approach and lift lines are planned in full (the
             executor's planner); later ones only get IK at a few poses of the lines.
-        line_check_dt_s: Sample spacing of those line plans [s].
         repeat_distance_m, repeat_angle_deg, repeat_penalty: A candidate whose TCP lies within
             ``repeat_distance_m`` of an earlier attempt of the episode and whose gripper frame
             is within ``repeat_angle_deg`` of it (finger-swap symmetric) has its score
@@ -103,7 +102,6 @@ class GeometricConfig:
     max_collision_checks: int = 120
     max_ik_checks: int = 40
     max_line_checks: int = 6
-    line_check_dt_s: float = 0.01
     repeat_distance_m: float = 0.015
     repeat_angle_deg: float = 25.0
     repeat_penalty: float = 0.5

@@ -57,8 +57,6 @@ class OracleConfig:
             halfway up a tall box is thus grasped near its top, where the hand fits.
         max_ik_checks: Candidates checked with IK and full line plans (best first) before
             giving up.
-        line_check_dt_s: Sample spacing of those line plans [s] (as for the other policies:
-            coarser than the executor's 2 ms step, much faster, rarely different).
     """
 
     surface_samples: int = 150
@@ -70,7 +68,6 @@ class OracleConfig:
     max_candidates_per_object: int = 150
     grasp_depths_m: tuple[float, ...] = (0.006, 0.012, 0.022, 0.032)
     max_ik_checks: int = 15
-    line_check_dt_s: float = 0.01
 
 
 class OraclePolicy:
@@ -89,7 +86,7 @@ class OraclePolicy:
 
     def __init__(self, config: OracleConfig = OracleConfig(), seed: int = 0):
         self.config = config
-        self._reach = ReachabilityChecker(line_check_dt_s=config.line_check_dt_s)
+        self._reach = ReachabilityChecker()
         self.reset(seed)
 
     def reset(self, seed: int | None = None) -> None:

@@ -81,3 +81,36 @@ def test_an_unchecked_twin_is_used_only_when_the_caller_says_it_is_free(checker)
             assert vetoed is None or np.allclose(vetoed.rotation_world, g.rotation_world)
         assert vetoed is None or np.allclose(vetoed.rotation_world, g.rotation_world)
     assert seen and all(np.allclose(t.rotation_world, TOP_DOWN @ FINGER_SWAP) for t in seen)
+
+
+# Grasps whose end poses IK reaches but whose approach or lift line the executor cannot follow
+# (found by a random search): the spot check accepts them, full line plans refuse them. With
+# 100 ms spacing the third one passes too.
+LINE_DECIDES = [([0.644, -0.004, 0.049], [-1.191, -1.2, 1.03]), ([0.279, -0.112, 0.0], [-0.385, -0.231, 0.116]),
+                ([0.329, -0.31, 0.22], [-0.632, 1.223, -1.326]), ([0.26, -0.061, 0.087], [-0.372, 0.955, 0.014])]
+
+
+def test_the_default_line_spacing_answers_as_the_executors_2_ms_spacing():
+    """The coarse line plans (40 ms) accept and refuse the same grasps as plans at the executor's
+    physics step: grasps whose lines decide, and tilted grasps over the pick area and beyond."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(3)
+    q = np.concatenate([HOME_QPOS_RAD, [0.04, 0.04]])
+    coarse, fine = ReachabilityChecker(), ReachabilityChecker(line_check_dt_s=0.002)
+    assert coarse.line_check_dt_s == pytest.approx(0.04)
+    grasps = [Grasp(np.array(p), Rotation.from_rotvec(r).as_matrix() @ TOP_DOWN, 0.05) for p, r in LINE_DECIDES]
+    for g in grasps:
+        assert coarse.reachable(g, q, full=False) is not None  # the end poses are reachable
+    for _ in range(10):
+        tilt = Rotation.from_rotvec(rng.uniform(-1.0, 1.0, 3) * np.radians(55)).as_matrix()
+        grasps.append(Grasp(np.array([rng.uniform(0.3, 0.85), rng.uniform(-0.45, 0.45), rng.uniform(0.02, 0.12)]),
+                            tilt @ TOP_DOWN, 0.05))
+    answers = []
+    for g in grasps:
+        a, b = coarse.reachable(g, q), fine.reachable(g, q)
+        assert (a is None) == (b is None)
+        if a is not None:
+            np.testing.assert_allclose(a.rotation_world, b.rotation_world)
+        answers.append(a is not None)
+    assert not any(answers[: len(LINE_DECIDES)]) and any(answers)

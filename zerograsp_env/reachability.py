@@ -31,12 +31,14 @@ class ReachabilityChecker:
 
     Args:
         execution: The executor's motion parameters (pre-grasp distance, lift height, speeds).
-        line_check_dt_s: Sample spacing of the line plans [s] (the executor plans at the physics
-            step; a coarser spacing is much faster and rarely disagrees).
+        line_check_dt_s: Sample spacing of the line plans [s]. The executor plans at the physics
+            step (2 ms); 40 ms gave the same answer on 212 of 212 ranked `zerograsp` grasps of
+            40 pick scenes (152 reachable; seeds 200-239, the first 8 grasps of each) in 10 %
+            of the time.
     """
 
     execution: ExecutionConfig = field(default_factory=ExecutionConfig)
-    line_check_dt_s: float = 0.01
+    line_check_dt_s: float = 0.04
 
     def __post_init__(self) -> None:
         self.ik = PandaIK(IKConfig(num_seeds=0))
