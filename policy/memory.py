@@ -61,6 +61,12 @@ class RepeatMemory:
         """New episode: forget every attempt."""
         self._attempts.clear()
 
+    def snapshot(self) -> RepeatMemory:
+        """A copy holding the attempts so far (later :meth:`remember` calls leave it as is)."""
+        copy = RepeatMemory(self.config)
+        copy._attempts = list(self._attempts)
+        return copy
+
     def remember(self, grasp: Grasp) -> None:
         """Record a grasp the policy returned (world frame)."""
         self._attempts.append((np.array(grasp.position_world_m, dtype=float), np.array(grasp.rotation_world, dtype=float)))

@@ -30,7 +30,7 @@ in; ranked grasps and per-object reconstructions out; nothing else is read):
    (:meth:`zerograsp_env.reachability.ReachabilityChecker.first_reachable`).
 
 Steps 5-8 run on demand (:class:`policy.grasp_nms.RankedGrasps`): candidates are checked best
-score first, in growing chunks, only until the grasps asked for are settled. Every factor of
+score first, 32 at a time, only until the grasps asked for are settled. Every factor of
 steps 5-7 is at most 1, so the ranking is the same as checking every candidate; a decision in
 hand mode (the first grasp) checks about half of them.
 
@@ -306,6 +306,7 @@ class ZeroGraspPolicy:
 
         timings["collision_s"] = 0.0
         counts["collision_checked"] = 0
+        memory = self._memory.snapshot()  # the attempts before this observation, however late the ranking settles
 
         def finish(c: GraspCandidates) -> tuple[np.ndarray, GraspCandidates]:
             """Collision check with back-offs, shape-sample stability and repeat penalty of a
@@ -330,8 +331,8 @@ class ZeroGraspPolicy:
                 stability = ok / len(sample_obstacles)
                 c.scores = c.scores * (1.0 - cfg.stability_weight + cfg.stability_weight * stability)
                 counts["unstable"] = counts.get("unstable", 0) + int(np.sum(stability < 1.0))
-            if len(self._memory) and len(c):
-                c.scores, repeats = self._memory.penalise(c.scores, c.positions_m, c.rotations)
+            if len(memory) and len(c):
+                c.scores, repeats = memory.penalise(c.scores, c.positions_m, c.rotations)
                 counts["repeats_penalised"] = counts.get("repeats_penalised", 0) + int(repeats.sum())
             counts["collision_checked"] += len(kept)
             timings["collision_s"] += time.perf_counter() - t_start

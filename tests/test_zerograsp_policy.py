@@ -209,6 +209,11 @@ def test_act_replans_away_from_an_earlier_attempt(stub_policy):
     assert third.grasp.score == pytest.approx(0.9 * policy.config.repeat_penalty**2)
     policy.reset()
     assert policy.act(obs).grasp.score == pytest.approx(0.9)
+    # a prediction settled after a later attempt still ranks with the attempts before it
+    policy.reset()
+    pred = policy.predict(obs["rgb"], obs["depth"], K, T_CAM, obs["segmentation"])
+    policy.act(obs)  # remembers an attempt while pred's ranking is not settled yet
+    assert pred.grasps[0].score == pytest.approx(0.9)
 
 
 def test_repeat_settings_reach_the_memory(stub_policy):
