@@ -886,11 +886,12 @@ def plot_results(result: dict, path: str | Path) -> Path:
             ax.axhline(published[method][col], color=style[0], linestyle=style[1],
                        label=f"{method} {published[method][col]:.1f} (published, PyBullet)")
         ax.set_xticks(x, names, rotation=20, ha="right")
-        ax.set_ylim(0, 105)
+        ax.set_ylim(0, 122)  # room above 100 % for the legend, clear of the tick labels
+        ax.set_yticks(np.arange(0, 101, 20))
         ax.set_ylabel(f"{label} [%]")
         ax.set_title(f"{scene}: {label}")
         ax.grid(axis="y", alpha=0.3)
-        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=1, frameon=False)
+        ax.legend(fontsize=7, loc="upper center", ncol=3, frameon=False)
     return write_figure(path, fig)
 
 
