@@ -17,7 +17,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from zerograsp_env.grasp import FINGER_SWAP, Grasp, rotation_angle_rad
+from zerograsp_env.grasp import FINGER_SWAP, rotation_angle_rad
 
 from .grasp_decoding import GraspCandidates
 
@@ -86,12 +86,11 @@ class RankedGrasps(Sequence):
     back-offs and score factors). It may drop candidates and lower scores, never raise one, so a
     candidate's score before it bounds its final score. Candidates go through ``finish`` in
     decreasing order of that bound, ``chunk`` at a time, until the ranking's asked-for prefix
-    is settled: once every candidate whose bound
-    exceeds ``s`` is finished, the NMS picks scoring above ``s`` are those of NMS over all of
-    them. So ``ranking[i]`` is always the i-th grasp :func:`grasp_nms` (``max_keep``) keeps from
+    is settled: once every candidate whose bound exceeds ``s`` is finished, the NMS picks
+    scoring above ``s`` are those of NMS over all of them. So ``ranking[i]`` is always the i-th grasp :func:`grasp_nms` (``max_keep``) keeps from
     every finished candidate (ties broken by candidate order, as there), while indexing the
-    first grasp usually finishes a fraction of the candidates. ``len()`` and slices settle
-    the whole ranking.
+    first grasp usually finishes a fraction of the candidates. Iteration (the ``Sequence``
+    mixin's, index by index) settles as it goes; ``len()`` and slices settle the whole ranking.
 
     Args:
         candidates: The candidates before ``finish``; their scores must be >= 0 (the bounds).
@@ -172,13 +171,3 @@ class RankedGrasps(Sequence):
         if i >= len(self._picks):
             raise IndexError(f"RankedGrasps: index {i} out of range ({len(self._picks)} grasps)")
         return self._picks.subset([i]).grasps()[0]
-
-    def __iter__(self):
-        i = 0
-        while True:
-            try:
-                g: Grasp = self[i]
-            except IndexError:
-                return
-            yield g
-            i += 1
