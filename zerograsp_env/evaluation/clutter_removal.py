@@ -340,7 +340,8 @@ def run_round(cfg: ClutterRemovalConfig, policy_name: str, seed: int, round_inde
         ``left_workspace``, ``grasps``, ``successes``, ``termination``, ``failure_reasons``
         (counts), ``objects`` (per object in label order: ``name``, ``cleared``, ``attempts``,
         ``failure_reasons``), ``attempts`` (per grasp: ``object``, ``label``, ``success``,
-        ``failure_reason``), ``policy_errors`` (``grasp``, ``error``), ``timing`` (``decisions_s``:
+        ``failure_reason``, ``action``: the executed env action (8,), world frame, see
+        :mod:`zerograsp_env.grasp`), ``policy_errors`` (``grasp``, ``error``), ``timing`` (``decisions_s``:
         wall time of every ``policy.act``,
         ``round_s``: the whole round with the reset).
     """
@@ -357,6 +358,7 @@ def run_round(cfg: ClutterRemovalConfig, policy_name: str, seed: int, round_inde
     policy.reset(rs)
     recorder = _round_recorder(cfg, policy_name, seed, round_index, env.unwrapped)
     decisions: list[float] = []
+    attempt_actions: list[list[float]] = []  # the action of every executed grasp, in attempt order
     policy_errors: list[dict] = []
     done, truncated = False, False
     try:
@@ -369,6 +371,8 @@ def run_round(cfg: ClutterRemovalConfig, policy_name: str, seed: int, round_inde
             prev_obs = obs
             obs, _, terminated, truncated, info = env.step(action)
             done = terminated or truncated
+            if info["attempt"] is not None:
+                attempt_actions.append([round(float(v), 5) for v in np.asarray(action, dtype=float)])
             if recorder is not None and info["attempt"] is not None:
                 recorder.log_attempt(rs, len(info["attempt_log"]), prev_obs, out, env.unwrapped.last_execution,
                                      info["attempt"])
@@ -391,7 +395,8 @@ def run_round(cfg: ClutterRemovalConfig, policy_name: str, seed: int, round_inde
         "objects": [{"name": o["name"], "cleared": bool(o["success"]), "attempts": int(o["attempts"]),
                      "failure_reasons": list(o["failure_reasons"])} for o in info["objects"]],
         "attempts": [{"object": a["object"], "label": a["object_label"], "success": bool(a["success"]),
-                      "failure_reason": a["failure_reason"]} for a in info["attempt_log"]],
+                      "failure_reason": a["failure_reason"], "action": act}
+                     for a, act in zip(info["attempt_log"], attempt_actions, strict=True)],
         "policy_errors": policy_errors,
         "timing": {"decisions_s": [round(t, 4) for t in decisions],
                    "round_s": round(time.perf_counter() - t_round, 4)},
