@@ -202,6 +202,33 @@ def test_serial_run_writes_the_report(serial_run, capsys):
     assert not list(out.glob("*.partial.json"))
 
 
+def test_attempts_record_the_executed_actions(serial_run):
+    """Every attempt carries the env action it executed: the test policy's grasps are top-down
+    with an 80 mm opening, and round 0's first one is what the policy proposes on its reset."""
+    import gymnasium as gym
+    from scipy.spatial.transform import Rotation
+
+    _, result = serial_run
+    records = result["results"][_POLICY]["records"]
+    actions = np.array([a["action"] for rec in records for a in rec["attempts"]])
+    assert actions.shape == (sum(rec["grasps"] for rec in records), 8)
+    approach = Rotation.from_quat(actions[:, [4, 5, 6, 3]]).as_matrix()[:, :, 0]  # the gripper's x
+    np.testing.assert_allclose(approach, np.tile([0.0, 0.0, -1.0], (len(actions), 1)), atol=1e-4)
+    np.testing.assert_allclose(actions[:, 7], 0.08, atol=1e-6)
+
+    cfg = cr.ClutterRemovalConfig(policies=(_POLICY,), scene="packed", robot="hand")
+    env = gym.make("ZeroGraspClutterRemoval-v0", scene=cfg.scene, robot=cfg.robot, num_objects=cfg.num_objects,
+                   depth_noise=cfg.depth_noise, max_consecutive_failures=cfg.max_consecutive_failures)
+    try:
+        obs, _ = env.reset(seed=cr.round_seed(0, 0))
+        policy = TopDownPolicy()
+        policy.reset(cr.round_seed(0, 0))
+        first = policy.act(obs).grasp.to_action()
+    finally:
+        env.close()
+    np.testing.assert_allclose(records[0]["attempts"][0]["action"], first, atol=2e-5)
+
+
 def test_markdown_has_the_published_rows_labelled(serial_run):
     out, result = serial_run
     md = (out / "clutter_removal.md").read_text()

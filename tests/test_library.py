@@ -234,6 +234,31 @@ def _inside_any(hulls, points):
     return inside
 
 
+@pytest.mark.parametrize("family", ["bottle", "composite"])
+def test_bottles_and_composites_collide_as_their_exact_convex_pieces(library, family):
+    """No CoACD run: a bottle's pieces are the runs of its profile along which it is convex, a
+    composite's its boxes; together they are the solid (surface covered within 0.1 mm, no hull
+    reaching more than 0.1 mm outside it, e.g. into a bottle's shoulder)."""
+    from zerograsp_env.convex_decomposition import decomposition_tally
+
+    ids = [i for i in library.ids() if i.startswith(family)][:4]
+    assert len(ids) == 4
+    for oid in ids:
+        mesh, _ = library.mesh(oid)
+        pieces = mesh.metadata["convex_pieces"]
+        with decomposition_tally() as tally:
+            asset = library.asset(oid)
+        assert tally["coacd_runs"] == 0 and len(asset.hulls_m) == len(pieces) >= 2
+        hulls = [h + mesh.center_mass for h in asset.hulls_m]
+        hull_mesh = trimesh.util.concatenate([trimesh.convex.convex_hull(h) for h in hulls])
+        uncovered = np.maximum(0.0, -trimesh.proximity.signed_distance(hull_mesh, mesh.sample(600, seed=1)))
+        assert uncovered.max() < 1e-4, f"{oid}: surface {uncovered.max() * 1000:.2f} mm outside the hulls"
+        probe = np.random.default_rng(0).uniform(mesh.bounds[0], mesh.bounds[1], (8000, 3))
+        phantom = probe[_inside_any(hulls, probe) & ~mesh.contains(probe)]
+        depth = np.abs(trimesh.proximity.signed_distance(mesh, phantom)).max() if len(phantom) else 0.0
+        assert depth < 1e-4, f"{oid}: a hull reaches {depth * 1000:.2f} mm outside the solid"
+
+
 def test_mugs_collide_as_the_convex_pieces_they_are_built_from(library, tmp_path):
     """No CoACD run (about a minute per mug before): the floor, the wall in sectors and the
     handle in runs, covering the surface within 1.5 mm and leaving the cup's cavity open; the

@@ -369,20 +369,19 @@ class FloatingHandExecutor:
     def _shake(self, q_drive: np.ndarray, axis_world: np.ndarray) -> None:
         """Swing the hand about ``axis_world`` through the TCP (see the module docstring, 5)."""
         cfg, sim = self.config, self._sim
-        T0 = np.eye(4)
-        T0[:3, :3] = Rotation.from_euler(_DRIVE_EULER, q_drive[3:]).as_matrix()
-        T0[:3, 3] = q_drive[:3]
+        R0 = Rotation.from_euler(_DRIVE_EULER, q_drive[3:]).as_matrix()
         n = max(1, int(round(cfg.shake_time_s / sim.model.opt.timestep)))
         amplitude = np.radians(cfg.shake_angle_deg)
         unit = np.asarray(axis_world, dtype=float) / np.linalg.norm(axis_world)
-        T = T0.copy()
-        for s in range(cfg.shake_swings):
-            sign = 1.0 if s % 2 == 0 else -1.0
-            for k in range(1, n + 1):
-                angle = sign * amplitude * 0.5 * (1.0 - np.cos(2.0 * np.pi * k / n))
-                T[:3, :3] = Rotation.from_rotvec(angle * unit).as_matrix() @ T0[:3, :3]
-                sim.set_hand_target(drive_qpos_from_tcp_pose(T))
-                self._step()
+        swing = amplitude * 0.5 * (1.0 - np.cos(2.0 * np.pi * np.arange(1, n + 1) / n))
+        angles = np.concatenate([swing if s % 2 == 0 else -swing for s in range(cfg.shake_swings)])
+        # every step's target in one conversion (per-step scipy calls cost more than the physics)
+        T = np.tile(np.eye(4), (len(angles), 1, 1))
+        T[:, :3, :3] = Rotation.from_rotvec(angles[:, None] * unit).as_matrix() @ R0
+        T[:, :3, 3] = q_drive[:3]
+        for target in drive_qpos_from_tcp_pose(T):
+            sim.set_hand_target(target)
+            self._step()
 
     def _close(self) -> None:
         """The arm's closing and squeeze (:func:`zerograsp_env.executor.close_fingers`)."""

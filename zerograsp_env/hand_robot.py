@@ -152,13 +152,14 @@ def build_floating_hand_spec() -> mujoco.MjSpec:
 
 
 def drive_qpos_from_tcp_pose(T_world_tcp: np.ndarray) -> np.ndarray:
-    """(6,) drive joint values placing the TCP at the (4, 4) pose ``T_world_tcp``."""
+    """Drive joint values placing the TCP at ``T_world_tcp``: (6,) for one (4, 4) pose, (N, 6)
+    for (N, 4, 4) poses (one vectorised conversion: a trajectory's targets at once)."""
     T = np.asarray(T_world_tcp, dtype=float)
     with warnings.catch_warnings():
         # At the singularity scipy sets the last angle to 0; the rotation is still exact.
         warnings.filterwarnings("ignore", message="Gimbal lock detected")
-        euler = Rotation.from_matrix(T[:3, :3]).as_euler(DRIVE_EULER_SEQUENCE)
-    return np.concatenate([T[:3, 3], euler])
+        euler = Rotation.from_matrix(T[..., :3, :3]).as_euler(DRIVE_EULER_SEQUENCE)
+    return np.concatenate([T[..., :3, 3], euler], axis=-1)
 
 
 def build_hand_scene_spec(objects: list[ObjectAsset], layout: CellLayout = CellLayout()) -> mujoco.MjSpec:

@@ -7,7 +7,8 @@ Panda's 0.08 m opening along some axis:
 * ``mug``: revolved cup (outer radius 36 mm, height 90 mm, 6 mm wall) with a tube handle whose
   ends are buried in the wall. The handle is a second closed shell overlapping the wall by a
   few mm, as in many scanned / hand-made meshes (mass counts the overlap twice: < 1 %).
-* ``can``: soda can, radius 33 mm, height 122 mm, with a 4 mm recessed lid (nearly convex).
+* ``can``: soda can, radius 33 mm, height 122 mm, with a 2.5 mm recessed lid (nearly convex:
+  one hull, since the lid's recess is under the decomposition's 3 mm concavity bound).
 * ``box``: 50 x 70 x 160 mm box.
 * ``blob``: a bent, bumpy, elongated ellipsoid about 130 x 44 x 40 mm (non-convex).
 """
@@ -73,7 +74,7 @@ def mug() -> trimesh.Trimesh:
 def can() -> trimesh.Trimesh:
     r, h = 0.033, 0.122
     profile = [(0, 0), (r - 0.003, 0), (r, 0.004), (r, h - 0.006), (r - 0.003, h),
-               (r - 0.006, h), (r - 0.006, h - 0.004), (0, h - 0.004)]
+               (r - 0.006, h), (r - 0.006, h - 0.0025), (0, h - 0.0025)]
     return _revolve(profile, 32)
 
 

@@ -17,7 +17,8 @@ A family whose convex decomposition is known from its construction gives it in
 ``mesh.metadata["convex_pieces"]`` (a tuple of (K, 3) point sets in the mesh's frame, whose
 convex hulls together cover the solid; see :func:`convex_pieces`), so that no CoACD run is
 needed: the mug (a ring of wall sectors, the floor, the handle in segments), which CoACD took
-about a minute per object for.
+about a minute per object for, the bottle (runs of its profile along which it is convex) and
+the composite (its boxes).
 
 Families: ``box`` (blocks, cartons, thin cartons, gable-top cartons), ``can``, ``bottle``,
 ``bowl``, ``mug``, ``plate`` (discs, dishes, boards), ``torus``, ``superquadric``, ``composite``
@@ -34,6 +35,7 @@ import shapely.geometry
 import shapely.ops
 import trimesh
 
+from zerograsp_env.convex_decomposition import MAX_HULL_VERTICES
 from zerograsp_env.errors import ZeroGraspError
 from zerograsp_env.mesh_repair import repair_mesh
 
@@ -219,6 +221,46 @@ def _tube_pieces(path_m: np.ndarray, radius_m: float, segments: int, sections: i
     return pieces
 
 
+def _revolved_pieces(profile_rz_m: Sequence[tuple[float, float]] | np.ndarray, sections: int) -> list[np.ndarray]:
+    """Convex pieces of the solid :func:`_revolved` makes from an (r, z) profile whose z never
+    decreases: the profile is cut into the longest runs along which r is a concave function of
+    z (each run revolved is convex, so its pieces' hull is exactly that part of the solid); radial
+    steps (equal z) end a run, and so does the hull vertex cap
+    (:data:`~zerograsp_env.convex_decomposition.MAX_HULL_VERTICES`). Each piece is its runs' rings of ``sections`` points at the
+    revolve's angles, every other piece turned by :data:`_PIECE_OVERLAP_RAD` so that neighbours
+    share no vertex."""
+    p = np.asarray(profile_rz_m, dtype=np.float64)
+    assert np.all(np.diff(p[:, 1]) >= 0.0), "the profile's z must not decrease"
+    runs: list[list[int]] = []
+    for i in range(len(p) - 1):
+        if p[i + 1, 1] == p[i, 1]:
+            continue  # a radial step: the faces of the pieces beside it close it
+        run = runs[-1] if runs and runs[-1][-1] == i else None
+        if run is not None and (len(run) + 1) * sections > MAX_HULL_VERTICES:
+            run = None  # a hull's vertices are capped: a longer run would be thinned out
+        if run is not None and len(run) >= 2:
+            (r0, z0), (r1, z1), (r2, z2) = p[run[-2]], p[i], p[i + 1]
+            # concave r(z): the slope may only fall (cross product of the two steps <= 0)
+            if (z1 - z0) * (r2 - r1) - (r1 - r0) * (z2 - z1) > 1e-12:
+                run = None
+        if run is None:
+            runs.append([i, i + 1])
+        else:
+            run.append(i + 1)
+    angles = 2.0 * np.pi * np.arange(sections) / sections
+    pieces = []
+    for k, run in enumerate(runs):
+        a = angles + (k % 2) * _PIECE_OVERLAP_RAD
+        pieces.append(np.concatenate([np.stack([r * np.cos(a), r * np.sin(a), np.full_like(a, z)], axis=1)
+                                      for r, z in p[run]]))
+    return pieces
+
+
+def _box_piece(x0: float, y0: float, x1: float, y1: float, z0: float, z1: float) -> np.ndarray:
+    """The (8, 3) corners of the axis-aligned box [x0, x1] x [y0, y1] x [z0, z1] [m]."""
+    return np.array([[x, y, z] for x in (x0, x1) for y in (y0, y1) for z in (z0, z1)], dtype=np.float64)
+
+
 def convex_pieces(mesh: trimesh.Trimesh) -> trimesh.Trimesh | None:
     """The convex pieces a shape was built from (``mesh.metadata["convex_pieces"]``) as one
     collision mesh (their convex hulls, in the mesh's frame), or None for a shape without."""
@@ -336,7 +378,8 @@ def bottle(rng: np.random.Generator) -> trimesh.Trimesh:
     profile += [
         (r_neck, usable), (r_cap, usable), (r_cap, height - 0.0015), (r_cap - 0.0015, height), (0.0, height),
     ]
-    return _finish(_revolved(profile, int(rng.integers(20, 29))), rng, "bottle")
+    sections = int(rng.integers(20, 29))
+    return _finish(_revolved(profile, sections), rng, "bottle", _revolved_pieces(profile, sections))
 
 
 def _bowl_profile(
@@ -472,30 +515,43 @@ def superquadric(rng: np.random.Generator) -> trimesh.Trimesh:
 
 
 def composite(rng: np.random.Generator) -> trimesh.Trimesh:
-    """L, T, U and cross blocks: unions of boxes, lying flat or standing in the x-z plane."""
+    """L, T, U and cross blocks: unions of boxes, lying flat or standing in the x-z plane.
+
+    Convex pieces: the boxes themselves; an arm that starts on the bar starts half an arm width
+    inside it instead, so that the pieces overlap without sharing a vertex."""
     kind = rng.choice(["L", "T", "U", "cross"])
     arm = _u(rng, 0.018, 0.035)  # arm width
     a, b = _u(rng, 0.06, 0.15), _u(rng, 0.05, 0.12)  # arm lengths
     box2d = shapely.geometry.box
     if kind == "L":
-        parts = [box2d(0, 0, a, arm), box2d(0, 0, arm, b)]
+        parts = [(0, 0, a, arm), (0, 0, arm, b)]
+        footprints = [parts[0], (0, arm / 2, arm, b)]
     elif kind == "T":  # bar along x at the bottom, stem up (an inverted T stands on its bar)
-        parts = [box2d(-a / 2, 0, a / 2, arm), box2d(-arm / 2, 0, arm / 2, b)]
+        parts = [(-a / 2, 0, a / 2, arm), (-arm / 2, 0, arm / 2, b)]
+        footprints = [parts[0], (-arm / 2, arm / 2, arm / 2, b)]
     elif kind == "U":
-        parts = [box2d(0, 0, a, arm), box2d(0, 0, arm, b), box2d(a - arm, 0, a, b)]
+        parts = [(0, 0, a, arm), (0, 0, arm, b), (a - arm, 0, a, b)]
+        footprints = [parts[0], (0, arm / 2, arm, b), (a - arm, arm / 2, a, b)]
     else:
-        parts = [box2d(-a / 2, -arm / 2, a / 2, arm / 2), box2d(-arm / 2, -b / 2, arm / 2, b / 2)]
-    outline = shapely.ops.unary_union(parts)
+        parts = [(-a / 2, -arm / 2, a / 2, arm / 2), (-arm / 2, -b / 2, arm / 2, b / 2)]
+        footprints = parts  # the arms' corners lie on different lines: no vertex is shared
+    outline = shapely.ops.unary_union([box2d(*q) for q in parts])
     depth = _u(rng, 0.02, 0.045)
     mesh = _prism(outline, depth)
+    pieces = [_box_piece(x0, y0, x1, y1, 0.0, depth) for x0, y0, x1, y1 in footprints]
     if kind != "cross" and rng.random() < 0.4:  # standing: outline in x-z, extruded along y
-        _rotate(mesh, np.pi / 2, [1, 0, 0])
+        turn = trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0])
+        mesh.apply_transform(turn)
+        pieces = [q @ turn[:3, :3].T for q in pieces]
     elif rng.random() < 0.3:  # a stepped block: a box on top of the first arm
-        lo, hi = np.asarray(parts[0].bounds[:2]), np.asarray(parts[0].bounds[2:])
+        lo, hi = np.asarray(parts[0][:2]), np.asarray(parts[0][2:])
         step_h = _u(rng, 0.01, 0.03)
-        step = _box_at([*(0.5 * (hi - lo)), step_h], [*(0.5 * (lo + hi)), depth + 0.5 * step_h - 0.001])
+        size, centre = np.array([*(0.5 * (hi - lo)), step_h]), np.array([*(0.5 * (lo + hi)), depth + 0.5 * step_h - 0.001])
+        step = _box_at(size, centre)
         mesh = _union([mesh, step])
-    return _finish(mesh, rng, "composite")
+        pieces.append(_box_piece(*(centre[:2] - size[:2] / 2), *(centre[:2] + size[:2] / 2),
+                                 centre[2] - size[2] / 2, centre[2] + size[2] / 2))
+    return _finish(mesh, rng, "composite", pieces)
 
 
 def blob(rng: np.random.Generator) -> trimesh.Trimesh:
