@@ -169,9 +169,9 @@ def _tiny_data_config():
         object_set=ObjectSetConfig(library=LibraryConfig(num_objects=44, families=("box", "can", "bottle", "composite"))),
         # 4 train scenes: cell, pile, packed, cell; both cameras (the side view is GIGA's 640 x 480)
         scene=SceneConfig(objects_range=(3, 4), width=320, height=240),
-        # 10 executed tries per object in one rest pose (the default: 2 x 32)
+        # 6 executed tries per object in one rest pose (the default: 2 x 32)
         objects=ObjectStoreConfig(labels=ObjectLabelConfig(surface_points=4096, sdf_samples=1024),
-                                  trials=ExecutedLabelConfig(rest_poses=1, candidates_per_pose=10)),
+                                  trials=ExecutedLabelConfig(rest_poses=1, candidates_per_pose=6)),
         scenes_per_shard=2,
     )
 

@@ -24,7 +24,7 @@ def dataset(tiny_dataset):
     return tiny_dataset[0]
 
 
-#: Labelled tries per object the fake policies offer (the first ones; 10 are stored).
+#: Labelled tries per object the fake policies offer (the first ones; 6 are stored).
 TRIES = 5
 
 
