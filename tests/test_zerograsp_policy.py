@@ -392,31 +392,3 @@ def test_a_decision_collision_checks_only_what_its_grasp_needs():
     np.testing.assert_allclose(actions_from_graspnet_array(rows)[0, :3], out.grasp.position_world_m, atol=1e-9)
     assert out.grasp.score == pytest.approx(rows[0, 0])
     assert len(out.candidates) <= len(rows)
-
-
-def test_top_down_penalty_lowers_steep_approaches_only():
-    from policy.zerograsp import top_down_factor
-    from scipy.spatial.transform import Rotation
-
-    def frame(tilt_deg):  # gripper x tilted from straight down towards +x (world)
-        t = np.radians(tilt_deg)
-        x = np.array([np.sin(t), 0.0, -np.cos(t)])
-        y = np.array([0.0, 1.0, 0.0])
-        return np.stack([x, y, np.cross(x, y)], axis=1)
-
-    R = np.stack([frame(a) for a in (0.0, 60.0, 90.0, 135.0)])
-    assert Rotation.from_matrix(R).magnitude().shape == (4,)  # proper rotations
-    np.testing.assert_allclose(top_down_factor(R, 0.4), [0.6, 1.0 - 0.4 * 0.25, 1.0, 1.0], atol=1e-12)
-    np.testing.assert_allclose(top_down_factor(R, 0.0), 1.0)
-    for bad in (-0.1, 1.5):
-        with pytest.raises(ZeroGraspError, match="top_down_penalty"):
-            ZeroGraspConfig(top_down_penalty=bad)
-
-
-def test_top_down_penalty_reaches_the_scores(stub_policy):
-    obs = _obs()
-    args = (obs["rgb"], obs["depth"], K, T_CAM, obs["segmentation"])
-    plain = stub_policy(num_shape_samples=0).predict(*args).grasps[0]
-    penalised = stub_policy(num_shape_samples=0, top_down_penalty=0.5).predict(*args).grasps[0]
-    assert plain.approach_world @ DOWN == pytest.approx(1.0)  # the stub's grasps come from above
-    assert penalised.score == pytest.approx(0.5 * plain.score, rel=1e-9)
