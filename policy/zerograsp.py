@@ -70,7 +70,7 @@ from .observation import scene_from_arrays
 from .perception import voxel_downsample
 from .zerograsp_config import COLLISION_MODES, MASK_SOURCES, ZeroGraspConfig
 
-__all__ = ["COLLISION_MODES", "MASK_SOURCES", "ZeroGraspConfig", "ZeroGraspPolicy", "ZeroGraspPrediction", "top_down_factor"]
+__all__ = ["COLLISION_MODES", "MASK_SOURCES", "ZeroGraspConfig", "ZeroGraspPolicy", "ZeroGraspPrediction"]
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
@@ -124,21 +124,6 @@ class ZeroGraspPrediction:
     def labels(self) -> np.ndarray:
         """(G,) mask label of each ranked grasp's object."""
         return self.object_labels[self.ranking.all().object_index]
-
-
-def top_down_factor(rotations_world: np.ndarray, penalty: float) -> np.ndarray:
-    """Score factor ``1 - penalty * cos(tilt)^2`` of grasps whose approach (gripper x, world
-    frame) is tilted ``tilt`` from straight down; 1 for horizontal or upward approaches.
-
-    Args:
-        rotations_world: (N, 3, 3) gripper frames in the world frame (columns x, y, z).
-        penalty: In [0, 1]; 0 = every factor 1.
-
-    Returns:
-        (N,) factors in [1 - penalty, 1].
-    """
-    down = np.clip(-np.asarray(rotations_world, dtype=float)[:, 2, 0], 0.0, 1.0)  # cos(tilt), 0 past horizontal
-    return 1.0 - penalty * down**2
 
 
 class ZeroGraspPolicy:
@@ -291,8 +276,6 @@ class ZeroGraspPolicy:
             # deeper than the contacts' mean depth: more of the pads on the object (the
             # collision back-offs take it back where the hand would meet the table or a neighbour)
             cand.positions_m = cand.positions_m + cfg.extra_depth_m * cand.rotations[:, :, 0]
-        if cfg.top_down_penalty > 0.0:
-            cand.scores = cand.scores * top_down_factor(cand.rotations, cfg.top_down_penalty)
         cand.widths_m = np.minimum(cand.widths_m, MAX_OPENING_M)
         refined_out = cand.subset(np.argsort(-cand.scores)[:50]).grasps()
         timings["refine_s"] = time.perf_counter() - t2

@@ -47,9 +47,6 @@ class ZeroGraspConfig:
             and such grasps close empty (measured: their pads' true contact normals lie 50-65
             deg off the closing axis, against 15-25 deg for successes). The collision
             back-offs take the TCP back where the hand would meet the table or a neighbour.
-        top_down_penalty: Score factor ``1 - top_down_penalty * cos(tilt)^2`` for an approach
-            tilted ``tilt`` from straight down (a hand-made factor, 0 = off; see
-            :func:`policy.zerograsp.top_down_factor`).
         min_score: Decoded grasps scoring below this are dropped.
         observed_stride: Every n-th observed point joins the reconstruction as obstacle.
         collision_backoffs_m: TCP offsets back along the approach tried, in order, for a
@@ -84,7 +81,6 @@ class ZeroGraspConfig:
     grasps_per_object: int = 64
     contact_quality: bool = True
     extra_depth_m: float = 0.01
-    top_down_penalty: float = 0.0
     min_score: float = 0.0
     observed_stride: int = 5
     collision_backoffs_m: tuple[float, ...] = (0.0, 0.005, 0.01, 0.015, 0.02)
@@ -112,7 +108,7 @@ class ZeroGraspConfig:
         if self.num_shape_samples < 0:
             raise ZeroGraspError(f"num_shape_samples must be >= 0, found {self.num_shape_samples}")
         # the ranking settles on demand because these factors only lower a score (policy.grasp_nms.RankedGrasps)
-        for name in ("stability_weight", "repeat_penalty", "top_down_penalty"):
+        for name in ("stability_weight", "repeat_penalty"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ZeroGraspError(f"{name} must lie in [0, 1], found {getattr(self, name)}")
         if self.backoff_penalty_per_m < 0:
