@@ -252,7 +252,12 @@ def test_library_command_exports_the_objects(tmp_path, capsys):
     assert f"exported 3 objects to {tmp_path}" in capsys.readouterr().out
     index = json.loads((tmp_path / "library.json").read_text())
     assert index["families"] == ["box", "can", "composite"] and len(index["objects"]) == 3
-    assert sorted(p.name for p in tmp_path.rglob("*.obj")) == ["box_0000.obj", "can_0000.obj", "composite_0000.obj"]
+    # the composite brings its boxes as its collision mesh, which is no object of its own
+    assert sorted(p.name for p in tmp_path.rglob("*.obj")) == ["box_0000.obj", "can_0000.obj", "composite_0000.obj",
+                                                            "composite_0000_collision.obj"]
+    from zerograsp_env.objects import find_mesh_files
+
+    assert [p.name for p in find_mesh_files(tmp_path)] == ["box_0000.obj", "can_0000.obj", "composite_0000.obj"]
     assert not list(tmp_path.rglob("*.tmp"))
 
 
