@@ -39,13 +39,6 @@ def _decompose_into_cache(path: str) -> int:
     return len(load_object_asset(Path(path)).hulls_m)
 
 
-def _builtin_into_cache(name: str) -> int:
-    """Load one built-in object in a worker process for its CoACD cache entries."""
-    from zerograsp_env.builtin_objects import builtin_object_asset
-
-    return len(builtin_object_asset(name).hulls_m)
-
-
 def _fill_decomposition_cache(tmp_path_factory, name, load, tasks) -> None:
     """Run ``load(*task)`` for every task whose convex decomposition is in the user cache, and
     the others in two worker processes side by side; one xdist worker at a time (``name``: the
@@ -69,17 +62,6 @@ def _fill_decomposition_cache(tmp_path_factory, name, load, tasks) -> None:
                 except NotCached:
                     missing.append(task)
         map_tasks(load, missing, workers=min(2, len(missing)), progress=False)
-
-
-@pytest.fixture(scope="session", autouse=True)
-def builtin_objects_decomposed(tmp_path_factory):
-    """The built-in objects' decompositions in the user cache before any test runs. Most env
-    tests reset scenes of built-in objects; on a cold cache both xdist workers would otherwise
-    run CoACD on the same objects at the same time (about 20 s each, measured on 2 cores)."""
-    from zerograsp_env.builtin_objects import builtin_object_names
-
-    _fill_decomposition_cache(tmp_path_factory, "builtin_objects", _builtin_into_cache,
-                              [(n,) for n in builtin_object_names()])
 
 
 @pytest.fixture(scope="session")

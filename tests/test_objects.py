@@ -138,6 +138,35 @@ def test_non_convex_builtins_keep_their_holes_open(builtins):
     assert not inside_any_hull(ring, np.zeros(3))  # the ring's hole (its centre of mass)
 
 
+@pytest.mark.parametrize("name", NON_CONVEX_BUILTINS)
+def test_non_convex_builtins_collide_as_the_pieces_they_are_built_from(name, fresh_cache):
+    """No CoACD run, on an empty cache: boxes, sectors and convex runs of a profile, covering the
+    surface within the pieces' 1.5 mm sagitta and reaching no further outside the solid."""
+    from zerograsp_env import builtin_objects
+    from zerograsp_env.convex_decomposition import decomposition_tally
+
+    builtin_objects.builtin_object_asset.cache_clear()
+    try:
+        with decomposition_tally() as tally:
+            asset = builtin_object_asset(name)
+    finally:
+        builtin_objects.builtin_object_asset.cache_clear()  # the other tests' assets come from the user cache
+    assert tally["coacd_runs"] == 0 and not list(fresh_cache.rglob("*.npz"))
+    spec = builtin_objects._SPECS[name]
+    mesh, pieces = spec.make(), spec.pieces()
+    assert len(asset.hulls_m) == len(pieces)
+    hull_mesh = trimesh.util.concatenate([trimesh.convex.convex_hull(h + mesh.center_mass) for h in asset.hulls_m])
+    uncovered = np.maximum(0.0, -trimesh.proximity.signed_distance(hull_mesh, mesh.sample(800, seed=1)))
+    assert uncovered.max() < 0.0016, f"{name}: surface {uncovered.max() * 1000:.2f} mm outside the hulls"
+    probe = np.random.default_rng(0).uniform(mesh.bounds[0], mesh.bounds[1], (8000, 3))
+    inside = np.zeros(len(probe), bool)
+    for h in asset.hulls_m:
+        inside |= Delaunay(h + mesh.center_mass).find_simplex(probe) >= 0
+    phantom = probe[inside & ~mesh.contains(probe)]
+    depth = np.abs(trimesh.proximity.signed_distance(mesh, phantom)).max() if len(phantom) else 0.0
+    assert depth < 0.0016, f"{name}: a hull reaches {depth * 1000:.2f} mm outside the solid"
+
+
 def test_unknown_builtin_lists_valid_names():
     with pytest.raises(ZeroGraspError, match="cube_5cm"):
         builtin_object_asset("no_such_object")

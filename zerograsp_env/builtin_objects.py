@@ -2,8 +2,11 @@
 
 Every object fits the Panda's 0.08 m finger opening along at least one axis. Sizes are in metres
 (like YCB, i.e. ``scale="keep"``); densities of 400-900 kg/m^3 give masses of about 50-200 g.
-The shapes are low-poly (24-section cylinders, 2x subdivided spheres) so that the non-convex ones
-(L, T, U blocks, ring, cup, dumbbell) decompose in seconds with CoACD; the hulls are cached.
+The shapes are low-poly (24-section cylinders, 2x subdivided spheres). The non-convex ones (L, T,
+U blocks, ring, cup, dumbbell) bring the convex pieces they are built from
+(:mod:`zerograsp_env.convex_pieces`: boxes, the ring and the cup's wall in sectors, the
+dumbbell's profile in convex runs) as their collision geometry, so no CoACD runs for them; the
+convex ones are their own hull.
 Shapes are built from :mod:`trimesh.creation` primitives, prisms (shapely polygons extruded by
 ``extrude_polygon``, triangulated by mapbox-earcut) and solids of revolution (``revolve``), each
 a single closed surface.
@@ -19,6 +22,7 @@ import numpy as np
 import shapely.geometry
 import trimesh
 
+from .convex_pieces import box_piece, disc_piece, pieces_mesh, revolved_pieces, sector_pieces
 from .errors import ZeroGraspError
 from .objects import ObjectAsset, ObjectLoadConfig, make_object_asset
 
@@ -33,6 +37,7 @@ class _Spec:
     make: Callable[[], trimesh.Trimesh]  # surface in [m]
     density_kg_m3: float
     rgb: tuple[float, float, float]
+    pieces: Callable[[], list[np.ndarray]] | None = None  # convex pieces in the surface's frame [m]
 
 
 def _prism(polygon_xy_m: Sequence[tuple[float, float]], height_m: float) -> trimesh.Trimesh:
@@ -48,13 +53,24 @@ def _revolved(profile_rz_m: Sequence[tuple[float, float]]) -> trimesh.Trimesh:
     return mesh
 
 
+#: Cup: outer radius 32 mm, height 80 mm, 6 mm wall, 8 mm bottom: graspable across the rim wall.
+_CUP_R, _CUP_H, _CUP_WALL, _CUP_BOTTOM = 0.032, 0.080, 0.006, 0.008
+
+
 def _cup() -> trimesh.Trimesh:
-    # Outer radius 32 mm, height 80 mm, 6 mm wall, 8 mm bottom: graspable across the rim wall.
-    r, h, wall, bottom = 0.032, 0.080, 0.006, 0.008
+    r, h, wall, bottom = _CUP_R, _CUP_H, _CUP_WALL, _CUP_BOTTOM
     return _revolved([(0.0, 0.0), (r, 0.0), (r, h), (r - wall, h), (r - wall, bottom), (0.0, bottom)])
 
 
-def _dumbbell() -> trimesh.Trimesh:
+def _cup_pieces() -> list[np.ndarray]:
+    """The floor (a disc) and the wall in sectors."""
+    r, h, wall, bottom = _CUP_R, _CUP_H, _CUP_WALL, _CUP_BOTTOM
+    wall_rz = np.array([(r, bottom), (r, h), (r - wall, h), (r - wall, bottom)])
+    return [disc_piece([(r, 0.0), (r, bottom)], _REVOLVE_SECTIONS),
+            *sector_pieces(wall_rz, np.array([True, True, False, False]), r - wall)]
+
+
+def _dumbbell_profile() -> list[tuple[float, float]]:
     # Two balls of radius 21 mm whose centres are 90 mm apart, joined by a bar of radius 9 mm.
     r_ball, r_bar, z_centre, n_arc = 0.021, 0.009, 0.045, 8
     phi_end = np.pi - np.arcsin(r_bar / r_ball)  # polar angle where the ball meets the bar
@@ -62,7 +78,32 @@ def _dumbbell() -> trimesh.Trimesh:
     profile = top + [(r, -z) for r, z in reversed(top)]
     profile[0] = (0.0, profile[0][1])
     profile[-1] = (0.0, profile[-1][1])
-    return _revolved(profile)
+    return profile
+
+
+def _dumbbell() -> trimesh.Trimesh:
+    return _revolved(_dumbbell_profile())
+
+
+def _dumbbell_pieces() -> list[np.ndarray]:
+    """The two balls and the bar (the profile runs top-down: reversed for z upwards)."""
+    return revolved_pieces(_dumbbell_profile()[::-1], _REVOLVE_SECTIONS)
+
+
+#: Rubber ring: major radius 26 mm, tube radius 11 mm (outer diameter 74 mm, tube diameter 22 mm).
+_RING_MAJOR, _RING_MINOR, _RING_MAJOR_SECTIONS, _RING_MINOR_SECTIONS = 0.026, 0.011, 24, 12
+
+
+def _ring_pieces() -> list[np.ndarray]:
+    """The tube's (r, z) cross-section revolved in sectors."""
+    phi = 2.0 * np.pi * np.arange(_RING_MINOR_SECTIONS) / _RING_MINOR_SECTIONS
+    section = np.stack([_RING_MAJOR + _RING_MINOR * np.cos(phi), _RING_MINOR * np.sin(phi)], axis=1)
+    return sector_pieces(section, np.cos(phi) > 0.0, _RING_MAJOR - _RING_MINOR)
+
+
+def _boxes(*corners_xy_m: tuple[float, float, float, float], height_m: float) -> Callable[[], list[np.ndarray]]:
+    """Pieces of a prism that is a union of axis-aligned rectangles (x0, y0, x1, y1) [m]."""
+    return lambda: [box_piece(x0, y0, x1, y1, 0.0, height_m) for x0, y0, x1, y1 in corners_xy_m]
 
 
 _SPECS: dict[str, _Spec] = {
@@ -83,6 +124,8 @@ _SPECS: dict[str, _Spec] = {
     "l_block": _Spec(
         lambda: _prism([(0, 0), (0.08, 0), (0.08, 0.03), (0.03, 0.03), (0.03, 0.07), (0, 0.07)], 0.03),
         600.0, (0.10, 0.65, 0.65),
+        # each arm starts half an arm width inside the bar: the pieces overlap, sharing no vertex
+        _boxes((0, 0, 0.08, 0.03), (0, 0.015, 0.03, 0.07), height_m=0.03),
     ),
     "t_block": _Spec(
         lambda: _prism(
@@ -91,6 +134,7 @@ _SPECS: dict[str, _Spec] = {
             0.025,
         ),
         500.0, (0.90, 0.40, 0.60),
+        _boxes((-0.05, 0.07, 0.05, 0.10), (-0.0125, 0.0, 0.0125, 0.085), height_m=0.025),
     ),
     "u_block": _Spec(
         lambda: _prism(
@@ -99,14 +143,15 @@ _SPECS: dict[str, _Spec] = {
             0.03,
         ),
         600.0, (0.45, 0.30, 0.15),
+        _boxes((0, 0, 0.08, 0.02), (0, 0.01, 0.02, 0.07), (0.06, 0.01, 0.08, 0.07), height_m=0.03),
     ),
-    # Rubber ring: outer diameter 74 mm, tube diameter 22 mm.
     "ring": _Spec(
-        lambda: trimesh.creation.torus(0.026, 0.011, major_sections=24, minor_sections=12),
-        900.0, (0.15, 0.15, 0.15),
+        lambda: trimesh.creation.torus(_RING_MAJOR, _RING_MINOR, major_sections=_RING_MAJOR_SECTIONS,
+                                       minor_sections=_RING_MINOR_SECTIONS),
+        900.0, (0.15, 0.15, 0.15), _ring_pieces,
     ),
-    "cup": _Spec(_cup, 600.0, (0.95, 0.95, 0.90)),
-    "dumbbell": _Spec(_dumbbell, 700.0, (0.35, 0.55, 0.20)),
+    "cup": _Spec(_cup, 600.0, (0.95, 0.95, 0.90), _cup_pieces),
+    "dumbbell": _Spec(_dumbbell, 700.0, (0.35, 0.55, 0.20), _dumbbell_pieces),
 }
 
 
@@ -131,8 +176,10 @@ def builtin_object_asset(name: str) -> ObjectAsset:
             f"unknown built-in object {name!r}; available: {list(builtin_object_names())}"
         )
     config = ObjectLoadConfig(scale="keep", density_kg_m3=spec.density_kg_m3)
+    collision = None if spec.pieces is None else pieces_mesh(spec.pieces())
     return make_object_asset(
-        spec.make(), name=name, source=f"builtin:{name}", config=config, rgba=(*spec.rgb, 1.0)
+        spec.make(), name=name, source=f"builtin:{name}", config=config, rgba=(*spec.rgb, 1.0),
+        collision_mesh=collision,
     )
 
 

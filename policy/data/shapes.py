@@ -35,25 +35,24 @@ import shapely.geometry
 import shapely.ops
 import trimesh
 
-from zerograsp_env.convex_decomposition import MAX_HULL_VERTICES
+from zerograsp_env.convex_pieces import (
+    box_piece,
+    disc_piece,
+    pieces_mesh,
+    revolved_pieces,
+    sector_pieces,
+    tube_pieces,
+)
 from zerograsp_env.errors import ZeroGraspError
 from zerograsp_env.mesh_repair import repair_mesh
 
-__all__ = ["EXTENT_RANGE_M", "FAMILIES", "MAX_FACES", "PIECE_SAGITTA_M", "convex_pieces", "generate_shape",
+__all__ = ["EXTENT_RANGE_M", "FAMILIES", "MAX_FACES", "convex_pieces", "generate_shape",
            "shape_rgba"]
 
 #: Allowed longest bounding-box extent [m]: small enough for the pick area, large enough to see.
 EXTENT_RANGE_M = (0.03, 0.25)
 #: Upper bound on triangles per shape (CoACD time grows with it).
 MAX_FACES = 3000
-
-#: Largest depth [m] by which a piece's flat chord may cut into a cavity (or off a curved outer
-#: wall): it sets the number of wall sectors of revolved pieces. About the 3 mm that CoACD's
-#: concavity bound allows (``ObjectLoadConfig.coacd_max_concavity_m``), halved.
-PIECE_SAGITTA_M = 0.0015
-#: Angle [rad] by which neighbouring pieces overlap: they share no vertex (a shared vertex
-#: would join them into one non-convex body when the collision mesh is read back).
-_PIECE_OVERLAP_RAD = 0.01
 
 RGB = tuple[float, float, float]
 
@@ -170,104 +169,11 @@ def _box_at(size_m: Sequence[float], centre_m: Sequence[float]) -> trimesh.Trime
     return trimesh.creation.box(size_m, trimesh.transformations.translation_matrix(centre_m))
 
 
-def _sector_pieces(section_rz_m: np.ndarray, outer: np.ndarray, inner_radius_m: float) -> list[np.ndarray]:
-    """Convex pieces of a convex (r, z) cross-section revolved about z, off the axis.
-
-    The ring is cut into the fewest equal sectors whose flat inner chords cut at most
-    :data:`PIECE_SAGITTA_M` into the hole (its largest radius ``inner_radius_m``); each piece is the point
-    set of the section's corners at the sector's two edge angles, the ``outer`` corners (bool
-    mask) also at its middle angle, so the outer wall loses a quarter of that sagitta.
-    """
-    k = max(6, int(np.ceil(np.pi / np.arccos(1.0 - min(PIECE_SAGITTA_M / inner_radius_m, 1.0)))))
-    edges = np.linspace(0.0, 2.0 * np.pi, k + 1)
-
-    def at(rows: np.ndarray, a: float) -> np.ndarray:
-        return np.stack([rows[:, 0] * np.cos(a), rows[:, 0] * np.sin(a), rows[:, 1]], axis=1)
-
-    return [np.concatenate([at(section_rz_m, a0 - _PIECE_OVERLAP_RAD), at(section_rz_m[outer], 0.5 * (a0 + a1)),
-                            at(section_rz_m, a1 + _PIECE_OVERLAP_RAD)])
-            for a0, a1 in zip(edges[:-1], edges[1:])]
-
-
-def _disc_piece(rings_rz_m: Sequence[tuple[float, float]], sections: int) -> np.ndarray:
-    """Points of a revolved solid around the axis (convex: radii concave in z): circles of the
-    given (r, z), ``sections`` points each."""
-    a = np.linspace(0.0, 2.0 * np.pi, sections, endpoint=False) + 0.5 * _PIECE_OVERLAP_RAD  # no vertex shared
-    return np.concatenate([np.stack([r * np.cos(a), r * np.sin(a), np.full_like(a, z)], axis=1) for r, z in rings_rz_m])
-
-
-def _tube_pieces(path_m: np.ndarray, radius_m: float, segments: int, sections: int = 10) -> list[np.ndarray]:
-    """Convex pieces of a tube of circular cross-section along a polyline (N, 3) [m]: the
-    circles (``sections`` points, perpendicular to the local tangent) of ``segments`` runs of
-    consecutive path points; a run starts a hair (0.1 mm along the path) behind where the
-    previous one ends, so that they overlap without sharing a vertex."""
-    path = np.asarray(path_m, dtype=np.float64)
-    tangent = np.gradient(path, axis=0)
-    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
-    cuts = np.linspace(0, len(path) - 1, segments + 1).round().astype(int)
-    phi = np.linspace(0.0, 2.0 * np.pi, sections, endpoint=False)
-    pieces = []
-    for j, (i0, i1) in enumerate(zip(cuts[:-1], cuts[1:])):
-        rings = []
-        for i in range(i0, i1 + 1):
-            n = np.cross(tangent[i], [0.0, 1.0, 0.0])  # any unit vector across the tangent will do
-            if np.linalg.norm(n) < 1e-6:
-                n = np.cross(tangent[i], [1.0, 0.0, 0.0])
-            n /= np.linalg.norm(n)
-            b = np.cross(tangent[i], n)
-            centre = path[i] - (1e-4 * tangent[i] if i == i0 and j > 0 else 0.0)
-            rings.append(centre + radius_m * (np.cos(phi)[:, None] * n + np.sin(phi)[:, None] * b))
-        pieces.append(np.concatenate(rings))
-    return pieces
-
-
-def _revolved_pieces(profile_rz_m: Sequence[tuple[float, float]] | np.ndarray, sections: int) -> list[np.ndarray]:
-    """Convex pieces of the solid :func:`_revolved` makes from an (r, z) profile whose z never
-    decreases: the profile is cut into the longest runs along which r is a concave function of
-    z (each run revolved is convex, so its pieces' hull is exactly that part of the solid); radial
-    steps (equal z) end a run, and so does the hull vertex cap
-    (:data:`~zerograsp_env.convex_decomposition.MAX_HULL_VERTICES`). Each piece is its runs' rings of ``sections`` points at the
-    revolve's angles, every other piece turned by :data:`_PIECE_OVERLAP_RAD` so that neighbours
-    share no vertex."""
-    p = np.asarray(profile_rz_m, dtype=np.float64)
-    assert np.all(np.diff(p[:, 1]) >= 0.0), "the profile's z must not decrease"
-    runs: list[list[int]] = []
-    for i in range(len(p) - 1):
-        if p[i + 1, 1] == p[i, 1]:
-            continue  # a radial step: the faces of the pieces beside it close it
-        run = runs[-1] if runs and runs[-1][-1] == i else None
-        if run is not None and (len(run) + 1) * sections > MAX_HULL_VERTICES:
-            run = None  # a hull's vertices are capped: a longer run would be thinned out
-        if run is not None and len(run) >= 2:
-            (r0, z0), (r1, z1), (r2, z2) = p[run[-2]], p[i], p[i + 1]
-            # concave r(z): the slope may only fall (cross product of the two steps <= 0)
-            if (z1 - z0) * (r2 - r1) - (r1 - r0) * (z2 - z1) > 1e-12:
-                run = None
-        if run is None:
-            runs.append([i, i + 1])
-        else:
-            run.append(i + 1)
-    angles = 2.0 * np.pi * np.arange(sections) / sections
-    pieces = []
-    for k, run in enumerate(runs):
-        a = angles + (k % 2) * _PIECE_OVERLAP_RAD
-        pieces.append(np.concatenate([np.stack([r * np.cos(a), r * np.sin(a), np.full_like(a, z)], axis=1)
-                                      for r, z in p[run]]))
-    return pieces
-
-
-def _box_piece(x0: float, y0: float, x1: float, y1: float, z0: float, z1: float) -> np.ndarray:
-    """The (8, 3) corners of the axis-aligned box [x0, x1] x [y0, y1] x [z0, z1] [m]."""
-    return np.array([[x, y, z] for x in (x0, x1) for y in (y0, y1) for z in (z0, z1)], dtype=np.float64)
-
-
 def convex_pieces(mesh: trimesh.Trimesh) -> trimesh.Trimesh | None:
     """The convex pieces a shape was built from (``mesh.metadata["convex_pieces"]``) as one
     collision mesh (their convex hulls, in the mesh's frame), or None for a shape without."""
     pieces = mesh.metadata.get("convex_pieces")
-    if not pieces:
-        return None
-    return trimesh.util.concatenate([trimesh.convex.convex_hull(p) for p in pieces])
+    return pieces_mesh(pieces) if pieces else None
 
 
 def _finish(mesh: trimesh.Trimesh, rng: np.random.Generator, family: str,
@@ -379,7 +285,7 @@ def bottle(rng: np.random.Generator) -> trimesh.Trimesh:
         (r_neck, usable), (r_cap, usable), (r_cap, height - 0.0015), (r_cap - 0.0015, height), (0.0, height),
     ]
     sections = int(rng.integers(20, 29))
-    return _finish(_revolved(profile, sections), rng, "bottle", _revolved_pieces(profile, sections))
+    return _finish(_revolved(profile, sections), rng, "bottle", revolved_pieces(profile, sections))
 
 
 def _bowl_profile(
@@ -450,9 +356,9 @@ def mug(rng: np.random.Generator) -> trimesh.Trimesh:
     # convex quad of the profile revolved over the sector), the handle in 4 runs.
     r_wall_floor = r_bottom + (r_top - r_bottom) * bottom / height  # outer radius at the floor's top
     wall_rz = np.array([(r_wall_floor, bottom), (r_top, height), (r_top - wall, height), (r_floor, bottom)])
-    pieces = [_disc_piece([(r_bottom, 0.0), (r_wall_floor, bottom)], sections),
-              *_sector_pieces(wall_rz, np.array([True, True, False, False]), r_top - wall),
-              *_tube_pieces(path, tube_r, segments=4)]
+    pieces = [disc_piece([(r_bottom, 0.0), (r_wall_floor, bottom)], sections),
+              *sector_pieces(wall_rz, np.array([True, True, False, False]), r_top - wall),
+              *tube_pieces(path, tube_r, segments=4)]
     return _finish(_union([cup, handle]), rng, "mug", pieces)
 
 
@@ -538,7 +444,7 @@ def composite(rng: np.random.Generator) -> trimesh.Trimesh:
     outline = shapely.ops.unary_union([box2d(*q) for q in parts])
     depth = _u(rng, 0.02, 0.045)
     mesh = _prism(outline, depth)
-    pieces = [_box_piece(x0, y0, x1, y1, 0.0, depth) for x0, y0, x1, y1 in footprints]
+    pieces = [box_piece(x0, y0, x1, y1, 0.0, depth) for x0, y0, x1, y1 in footprints]
     if kind != "cross" and rng.random() < 0.4:  # standing: outline in x-z, extruded along y
         turn = trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0])
         mesh.apply_transform(turn)
@@ -549,7 +455,7 @@ def composite(rng: np.random.Generator) -> trimesh.Trimesh:
         size, centre = np.array([*(0.5 * (hi - lo)), step_h]), np.array([*(0.5 * (lo + hi)), depth + 0.5 * step_h - 0.001])
         step = _box_at(size, centre)
         mesh = _union([mesh, step])
-        pieces.append(_box_piece(*(centre[:2] - size[:2] / 2), *(centre[:2] + size[:2] / 2),
+        pieces.append(box_piece(*(centre[:2] - size[:2] / 2), *(centre[:2] + size[:2] / 2),
                                  centre[2] - size[2] / 2, centre[2] + size[2] / 2))
     return _finish(mesh, rng, "composite", pieces)
 
