@@ -30,7 +30,6 @@ PIECE_SAGITTA_M = 0.0015
 PIECE_OVERLAP_RAD = 0.01
 
 
-
 def sector_pieces(section_rz_m: np.ndarray, outer: np.ndarray, inner_radius_m: float) -> list[np.ndarray]:
     """Convex pieces of a convex (r, z) cross-section revolved about z, off the axis.
 
