@@ -49,11 +49,17 @@ def sector_pieces(section_rz_m: np.ndarray, outer: np.ndarray, inner_radius_m: f
             for a0, a1 in zip(edges[:-1], edges[1:])]
 
 
+def _rings(rings_rz_m, angles_rad: np.ndarray) -> np.ndarray:
+    """The points of circles about z, one of radius r at height z per (r, z), at ``angles_rad``."""
+    a = angles_rad
+    return np.concatenate([np.stack([r * np.cos(a), r * np.sin(a), np.full_like(a, z)], axis=1) for r, z in rings_rz_m])
+
+
 def disc_piece(rings_rz_m: Sequence[tuple[float, float]], sections: int) -> np.ndarray:
     """Points of a revolved solid around the axis (convex: radii concave in z): circles of the
     given (r, z), ``sections`` points each."""
-    a = np.linspace(0.0, 2.0 * np.pi, sections, endpoint=False) + 0.5 * PIECE_OVERLAP_RAD  # no vertex shared
-    return np.concatenate([np.stack([r * np.cos(a), r * np.sin(a), np.full_like(a, z)], axis=1) for r, z in rings_rz_m])
+    # turned by half the overlap: no vertex shared with sector pieces
+    return _rings(rings_rz_m, np.linspace(0.0, 2.0 * np.pi, sections, endpoint=False) + 0.5 * PIECE_OVERLAP_RAD)
 
 
 def tube_pieces(path_m: np.ndarray, radius_m: float, segments: int, sections: int = 10) -> list[np.ndarray]:
@@ -82,12 +88,14 @@ def tube_pieces(path_m: np.ndarray, radius_m: float, segments: int, sections: in
 
 
 def revolved_pieces(profile_rz_m: Sequence[tuple[float, float]] | np.ndarray, sections: int) -> list[np.ndarray]:
-    """Convex pieces of the solid :func:`_revolved` makes from an (r, z) profile whose z never
-    decreases: the profile is cut into the longest runs along which r is a concave function of
-    z (each run revolved is convex, so its pieces' hull is exactly that part of the solid); radial
-    steps (equal z) end a run, and so does the hull vertex cap (:data:`MAX_HULL_VERTICES`). Each piece is its runs' rings of ``sections`` points at the
-    revolve's angles, every other piece turned by :data:`PIECE_OVERLAP_RAD` so that neighbours
-    share no vertex."""
+    """Convex pieces of the solid ``trimesh.creation.revolve`` makes from an (r, z) profile whose
+    z never decreases, with ``sections`` sections.
+
+    The profile is cut into the longest runs along which r is a concave function of z (each run
+    revolved is convex, so its piece's hull is exactly that part of the solid); radial steps
+    (equal z) end a run, and so does the hull vertex cap (:data:`MAX_HULL_VERTICES`). Each piece
+    is its run's rings of ``sections`` points at the revolve's angles, every other piece turned
+    by :data:`PIECE_OVERLAP_RAD` so that neighbours share no vertex."""
     p = np.asarray(profile_rz_m, dtype=np.float64)
     assert np.all(np.diff(p[:, 1]) >= 0.0), "the profile's z must not decrease"
     runs: list[list[int]] = []
@@ -107,12 +115,7 @@ def revolved_pieces(profile_rz_m: Sequence[tuple[float, float]] | np.ndarray, se
         else:
             run.append(i + 1)
     angles = 2.0 * np.pi * np.arange(sections) / sections
-    pieces = []
-    for k, run in enumerate(runs):
-        a = angles + (k % 2) * PIECE_OVERLAP_RAD
-        pieces.append(np.concatenate([np.stack([r * np.cos(a), r * np.sin(a), np.full_like(a, z)], axis=1)
-                                      for r, z in p[run]]))
-    return pieces
+    return [_rings(p[run], angles + (k % 2) * PIECE_OVERLAP_RAD) for k, run in enumerate(runs)]
 
 
 def box_piece(x0: float, y0: float, x1: float, y1: float, z0: float, z1: float) -> np.ndarray:

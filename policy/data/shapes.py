@@ -453,10 +453,9 @@ def composite(rng: np.random.Generator) -> trimesh.Trimesh:
         lo, hi = np.asarray(parts[0][:2]), np.asarray(parts[0][2:])
         step_h = _u(rng, 0.01, 0.03)
         size, centre = np.array([*(0.5 * (hi - lo)), step_h]), np.array([*(0.5 * (lo + hi)), depth + 0.5 * step_h - 0.001])
-        step = _box_at(size, centre)
-        mesh = _union([mesh, step])
-        pieces.append(box_piece(*(centre[:2] - size[:2] / 2), *(centre[:2] + size[:2] / 2),
-                                 centre[2] - size[2] / 2, centre[2] + size[2] / 2))
+        mesh = _union([mesh, _box_at(size, centre)])
+        (x0, y0, z0), (x1, y1, z1) = centre - 0.5 * size, centre + 0.5 * size
+        pieces.append(box_piece(x0, y0, x1, y1, z0, z1))
     return _finish(mesh, rng, "composite", pieces)
 
 

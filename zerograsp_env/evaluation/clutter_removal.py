@@ -373,9 +373,9 @@ def run_round(cfg: ClutterRemovalConfig, policy_name: str, seed: int, round_inde
             done = terminated or truncated
             if info["attempt"] is not None:
                 attempt_actions.append([round(float(v), 5) for v in np.asarray(action, dtype=float)])
-            if recorder is not None and info["attempt"] is not None:
-                recorder.log_attempt(rs, len(info["attempt_log"]), prev_obs, out, env.unwrapped.last_execution,
-                                     info["attempt"])
+                if recorder is not None:
+                    recorder.log_attempt(rs, len(info["attempt_log"]), prev_obs, out, env.unwrapped.last_execution,
+                                         info["attempt"])
     finally:
         if recorder is not None:
             recorder.close()
