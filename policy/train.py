@@ -9,7 +9,10 @@ atomically to ``OUT/checkpoint.pt`` every ``--checkpoint-minutes`` and at the en
 continues from it. ``--init-weights FILE`` starts a new run from a weights file instead (the
 model config stored in the file, the step counter from its provenance, a fresh optimizer whose
 learning rate warms up again over ``--warmup-steps``): training carries on across machines
-where only a weights file survives, not the checkpoint. Every loss term is logged to
+where only a weights file survives, not the checkpoint. ``--transfer-from FILE`` starts a new
+run of ``--config`` at step 0 with every tensor that matches the file's by octree level and
+shape copied (:func:`policy.weights.transfer_weights`; e.g. ``zerograsp-fast`` from
+``zerograsp``). Every loss term is logged to
 ``OUT/log.jsonl``; validation on the val split (loss terms and reconstruction CD / F1@1cm / NC) every ``--val-every`` steps; ``OUT/curves.png``
 plots both. At the end the weights go to ``OUT/model.safetensors`` (copy them to
 ``policy/weights/`` to ship them). Runs on a GPU unchanged when one is present.
@@ -261,10 +264,12 @@ def plot_curves(log_path: Path, out_png: Path) -> None:
 
 
 def train(data: str, config_name: str, out: str, cfg: TrainConfig, resume: bool = False, device: str | None = None,
-          progress: bool = True, model_overrides: dict | None = None, init_weights: str | None = None) -> dict:
-    """Train, resume from ``OUT/checkpoint.pt`` (``resume``), or warm-start from a weights file
-    (``init_weights``: its stored model config, its provenance's step count, a fresh optimizer);
-    returns the final validation metrics and timing."""
+          progress: bool = True, model_overrides: dict | None = None, init_weights: str | None = None,
+          transfer_from: str | None = None) -> dict:
+    """Train, resume from ``OUT/checkpoint.pt`` (``resume``), warm-start from a weights file
+    (``init_weights``: its stored model config, its provenance's step count, a fresh optimizer),
+    or start ``config_name`` from another configuration's weights file level by level
+    (``transfer_from``, step 0); returns the final validation metrics and timing."""
     from tqdm import tqdm
 
     from policy.data.dataset import GraspSceneDataset
@@ -278,8 +283,8 @@ def train(data: str, config_name: str, out: str, cfg: TrainConfig, resume: bool 
     torch.manual_seed(cfg.seed)
 
     state, init_tensors, warm_from, lineage = None, None, 0, {}
-    if resume and init_weights:
-        raise ZeroGraspError("--resume and --init-weights exclude each other: a resumed run has its own weights")
+    if sum(map(bool, (resume, init_weights, transfer_from))) > 1:
+        raise ZeroGraspError("--resume, --init-weights and --transfer-from exclude each other: a run starts from one of them")
     if resume:
         if not ckpt_path.is_file():
             raise ZeroGraspError(f"--resume: no checkpoint at {ckpt_path}")
@@ -310,6 +315,12 @@ def train(data: str, config_name: str, out: str, cfg: TrainConfig, resume: bool 
         from policy.weights import load_weights
 
         load_weights(model, init_weights, tensors=init_tensors)
+    if transfer_from:
+        from policy.weights import transfer_weights
+
+        moved = transfer_weights(model, transfer_from)
+        lineage = {"transfer_from": str(transfer_from), "transferred_tensors": moved["copied"],
+                   "fresh_tensors": len(moved["fresh"])}
     if state is not None:
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
@@ -460,6 +471,8 @@ class TrainCommand:
         resume: Continue from OUT/checkpoint.pt (the model preset stored there is used).
         init_weights: Start a new run from this weights file (``--config`` is ignored: the file's
             model config is used; the step counter starts at the steps in its provenance).
+        transfer_from: Start a new run of ``--config`` at step 0 from this weights file of
+            another configuration: tensors matching by octree level and shape are copied.
         device: Torch device, cpu or cuda (default: cuda if available).
         threads: Torch CPU threads (default: torch's choice).
         quiet: No progress bar.
@@ -470,6 +483,7 @@ class TrainCommand:
     out: str | None = None
     resume: bool = False
     init_weights: str | None = None
+    transfer_from: str | None = None
     device: str | None = None
     threads: int | None = None
     quiet: bool = False
@@ -499,7 +513,8 @@ def main(argv: list[str] | None = None) -> int:
     cfg = config_from_args(TrainConfig, args)
     if run.threads:
         torch.set_num_threads(run.threads)
-    res = train(run.data, run.config, run.out, cfg, run.resume, run.device, not run.quiet, init_weights=run.init_weights)
+    res = train(run.data, run.config, run.out, cfg, run.resume, run.device, not run.quiet, init_weights=run.init_weights,
+                transfer_from=run.transfer_from)
     print(json.dumps(res, indent=2))
     return 0
 

@@ -24,7 +24,7 @@ from zerograsp_env.errors import ZeroGraspError
 from .model import ModelConfig, ZeroGraspNet
 
 __all__ = ["DEFAULT_WEIGHTS", "ExportConfig", "build_parser", "export_checkpoint", "load_model", "load_weights",
-           "main", "read_weights", "save_weights"]
+           "main", "read_weights", "save_weights", "transfer_weights"]
 
 #: The weights the policy loads by default.
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "zerograsp.safetensors"
@@ -96,6 +96,38 @@ def load_weights(model: ZeroGraspNet, path: str | Path, tensors: dict | None = N
         raise ZeroGraspError(f"weights file {str(path)!r} does not match the network: " + "; ".join(parts))
     model.load_state_dict(tensors, strict=True)
     return model
+
+
+def transfer_weights(model: ZeroGraspNet, path: str | Path) -> dict:
+    """Initialise ``model`` from a weights file of another configuration, level by level.
+
+    Every tensor of ``model`` whose :meth:`ZeroGraspNet.level_key` (its name with the octree
+    level in place of the list index) and shape match a tensor of the file is copied; the others
+    keep their fresh initialisation. With ``zerograsp-fast`` from ``zerograsp`` this copies
+    levels 3 to 6 of the encoder and decoder, the transformer, the CVAE and the occlusion
+    encoder, and leaves the new level-2 layers fresh.
+
+    Returns:
+        ``{"copied": n, "fresh": [names]}`` (names in ``model``'s state dict).
+
+    Raises:
+        ZeroGraspError: Unreadable file or no stored config.
+    """
+    tensors, meta = read_weights(path)
+    if "config" not in meta:
+        raise ZeroGraspError(f"weights file {str(path)!r} has no 'config' metadata")
+    source = ZeroGraspNet(ModelConfig(**json.loads(meta["config"])))
+    by_level = {source.level_key(k): v for k, v in tensors.items()}
+    state = model.state_dict()
+    copied, fresh = {}, []
+    for name, value in state.items():
+        src = by_level.get(model.level_key(name))
+        if src is not None and tuple(src.shape) == tuple(value.shape):
+            copied[name] = src
+        else:
+            fresh.append(name)
+    model.load_state_dict({**state, **copied}, strict=True)
+    return {"copied": len(copied), "fresh": fresh}
 
 
 def export_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:

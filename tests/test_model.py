@@ -119,7 +119,7 @@ def trained(scenes, cfg, batch):
 
 
 def test_presets_and_errors():
-    assert set(CONFIGS) == {"zerograsp", "octree-unet", "tiny", "zerograsp-image", "zerograsp-no-cvae",
+    assert set(CONFIGS) == {"zerograsp", "octree-unet", "tiny", "zerograsp-image", "zerograsp-fast", "zerograsp-no-cvae",
                             "zerograsp-no-multi-object", "zerograsp-no-occlusion"}
     full = get_config("zerograsp")
     # each ablation differs from the full model in exactly its one switch

@@ -87,6 +87,54 @@ def test_warm_start_from_weights_continues_the_step_count_with_a_fresh_warm_up(r
         train(str(root), "tiny", str(tmp_path / "x"), FAST, progress=False, init_weights=str(warm / "model.safetensors"))
 
 
+COARSER = dict(latent_depth=1, channels=(32, 32, 16, 8, 8), target_channels=(8, 8, 8, 4, 4))  # tiny, one level more
+
+
+def test_transfer_copies_the_tensors_of_each_octree_level(run):
+    """transfer_weights matches by level, not by list index: a network whose latent level is one
+    coarser gets the source's decoder level 2 in its second decoder block, keeps its fresh
+    coarsest level, and gets every latent-level module (same shapes) copied."""
+    from policy.weights import read_weights, transfer_weights
+
+    _, out, _ = run
+    src, _ = read_weights(out / "model.safetensors")
+    torch.manual_seed(1)
+    dst = ZeroGraspNet(get_config("tiny", **COARSER))
+    before = {k: v.clone() for k, v in dst.state_dict().items()}
+    moved = transfer_weights(dst, out / "model.safetensors")
+    after = dst.state_dict()
+    pairs = {"decoder.blocks.1.": "decoder.blocks.0.", "decoder.split.3.": "decoder.split.2.",
+             "decoder.up.1.": "decoder.up.0.", "encoder.blocks.0.": "encoder.blocks.0.",
+             "encoder.down.2.": "encoder.down.2.", "multi_object.": "multi_object.", "cvae.prior.": "cvae.prior."}
+    for d_prefix, s_prefix in pairs.items():
+        names = [k for k in after if k.startswith(d_prefix)]
+        assert names, d_prefix
+        for k in names:
+            assert torch.equal(after[k], src[s_prefix + k[len(d_prefix):]]), k
+    for k in (k for k in after if k.startswith(("decoder.blocks.0.", "decoder.up.0.", "encoder.down.3."))):
+        assert torch.equal(after[k], before[k]), k  # level 1 has no source: fresh
+    assert moved["copied"] + len(moved["fresh"]) == len(after) and moved["copied"] > len(moved["fresh"])
+
+
+def test_transfer_from_starts_a_new_run_of_the_given_config_at_step_zero(run, tmp_path):
+    from safetensors import safe_open
+
+    root, out, _ = run
+    cfg = TrainConfig(**{**FAST.__dict__, "steps": 2, "val_every": 100})
+    res = train(str(root), "tiny", str(tmp_path / "t"), cfg, progress=False, model_overrides=COARSER,
+                transfer_from=str(out / "model.safetensors"))
+    assert res["steps"] == 2
+    rows = [json.loads(line) for line in (tmp_path / "t" / "log.jsonl").read_text().splitlines() if '"train"' in line]
+    assert [r["step"] for r in rows] == [1, 2]
+    assert load_model(tmp_path / "t" / "model.safetensors").config == get_config("tiny", **COARSER)
+    with safe_open(str(tmp_path / "t" / "model.safetensors"), "pt") as f:
+        prov = json.loads(f.metadata()["provenance"])
+    assert prov["transfer_from"] == str(out / "model.safetensors") and prov["transferred_tensors"] > 0
+    with pytest.raises(ZeroGraspError, match="exclude each other"):
+        train(str(root), "tiny", str(tmp_path / "u"), cfg, progress=False, init_weights=str(out / "model.safetensors"),
+              transfer_from=str(out / "model.safetensors"))
+
+
 def test_resume_without_checkpoint_fails_clearly(tiny_dataset, tmp_path):
     root, _ = tiny_dataset
     with pytest.raises(ZeroGraspError, match="no checkpoint"):

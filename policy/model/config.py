@@ -11,6 +11,11 @@ the presets here are sized for 2 CPU cores (see ``../shared/REFERENCE.md``):
   its features unprojected into the input octree, :mod:`policy.model.image_encoder`).
 * ``zerograsp-no-cvae`` / ``zerograsp-no-multi-object`` / ``zerograsp-no-occlusion``: the
   paper's network ablations, ``zerograsp`` with one part switched off.
+* ``zerograsp-fast``: ``zerograsp`` with its latent level one coarser (level 2, 80 mm nodes:
+  64 latent nodes per object instead of 512) and levels 3 to 6 as wide as ``zerograsp``'s. The
+  transformer, the CVAE and the occlusion fields (10 mm blocks) work on the coarser nodes, which
+  cuts the network's latent-level cost, most of its time on a CPU (#15). It can start from
+  ``zerograsp``'s weights level by level (``zerograsp-train --transfer-from``).
 * ``tiny``: every part on, much smaller (finest level 5, latent level 2): unit tests.
 
 A checkpoint stores ``dataclasses.asdict(config)``; ``ModelConfig(**d)`` rebuilds it.
@@ -178,6 +183,8 @@ CONFIGS: dict[str, ModelConfig] = {
     "zerograsp": _ZEROGRASP,
     "octree-unet": dataclasses.replace(_ZEROGRASP, use_cvae=False, use_multi_object=False, use_occlusion=False),
     "zerograsp-image": dataclasses.replace(_ZEROGRASP, use_image=True),
+    "zerograsp-fast": dataclasses.replace(_ZEROGRASP, latent_depth=2, channels=(96, 96, 64, 32, 24),
+                                          target_channels=(32, 32, 16, 8, 8), rope_min_wavelength_m=0.08),
     "zerograsp-no-cvae": dataclasses.replace(_ZEROGRASP, use_cvae=False),
     "zerograsp-no-multi-object": dataclasses.replace(_ZEROGRASP, use_multi_object=False),
     "zerograsp-no-occlusion": dataclasses.replace(_ZEROGRASP, use_occlusion=False),

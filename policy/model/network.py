@@ -178,6 +178,25 @@ class ZeroGraspNet(nn.Module):
     def num_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())
 
+    #: Module lists with one entry per octree level: (prefix, counted from, offset). Entry i of
+    #: a list counted from the finest level works at level ``depth - i``; of one counted from
+    #: the latent level at ``latent_depth + offset + i`` (an upsampling layer: its output level).
+    _LEVEL_LISTS = (("encoder.blocks.", "finest", 0), ("encoder.down.", "finest", 0),
+                    ("cvae.target_encoder.down.", "finest", 0), ("decoder.blocks.", "latent", 0),
+                    ("decoder.split.", "latent", 0), ("decoder.up.", "latent", 1))
+
+    def level_key(self, name: str) -> str:
+        """A state-dict name with its per-level list index replaced by the octree level it
+        works at (``decoder.blocks.0.x`` -> ``decoder.blocks.L3.x`` with latent level 3), so the
+        tensors of two configurations with different latent levels can be matched level by
+        level; names outside the per-level lists are returned unchanged."""
+        for prefix, start, offset in self._LEVEL_LISTS:
+            if name.startswith(prefix):
+                index, rest = name[len(prefix):].split(".", 1)
+                level = self.config.depth - int(index) if start == "finest" else self.config.latent_depth + offset + int(index)
+                return f"{prefix}L{level}.{rest}"
+        return name
+
     @torch.no_grad()
     def occlusion_fields(self, batch: OctreeBatch, centers_m: torch.Tensor, obj: torch.Tensor) -> torch.Tensor:
         """(N_L, 2, B, B, B) fields of the latent nodes (centres (N_L, 3) [m], object (N_L,))."""
