@@ -415,6 +415,12 @@ def zerograsp() -> ZeroGraspPolicy:
     return _variant("zerograsp")
 
 
+def zerograsp_fast() -> ZeroGraspPolicy:
+    """ZeroGrasp on the ``zerograsp-fast`` network (latent level 2: about half the network's
+    time on a CPU), with the shipped ``zerograsp_fast.safetensors``; everything else as ``zerograsp``."""
+    return _variant("zerograsp-fast", "zerograsp_fast.safetensors")
+
+
 def zerograsp_depth_masks() -> ZeroGraspPolicy:
     """ZeroGrasp with its own instance masks from depth (:mod:`policy.instance_segmentation`)."""
     return _variant("zerograsp-depth-masks", masks="depth")
