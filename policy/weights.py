@@ -111,13 +111,10 @@ def transfer_weights(model: ZeroGraspNet, path: str | Path) -> dict:
         ``{"copied": n, "fresh": [names]}`` (names in ``model``'s state dict).
 
     Raises:
-        ZeroGraspError: Unreadable file or no stored config.
+        ZeroGraspError: As :func:`load_model` (the file is loaded as its own stored config).
     """
-    tensors, meta = read_weights(path)
-    if "config" not in meta:
-        raise ZeroGraspError(f"weights file {str(path)!r} has no 'config' metadata")
-    source = ZeroGraspNet(ModelConfig(**json.loads(meta["config"])))
-    by_level = {source.level_key(k): v for k, v in tensors.items()}
+    source = load_model(path)
+    by_level = {source.level_key(k): v for k, v in source.state_dict().items()}
     state = model.state_dict()
     copied, fresh = {}, []
     for name, value in state.items():
