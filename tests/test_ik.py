@@ -7,7 +7,7 @@ import pinocchio as pin
 import pytest
 
 from zerograsp_env.errors import ZeroGraspError
-from zerograsp_env.ik import IKConfig, IKResult, PandaIK
+from zerograsp_env.ik import IKConfig, IKResult, PandaIK, validate_transform
 from zerograsp_env.robot_description import HOME_QPOS_RAD, TCP_FRAME
 
 POS_TOL_M = IKConfig().position_tolerance_m
@@ -196,3 +196,129 @@ def test_config_is_validated() -> None:
         IKConfig(max_iterations=0)
     with pytest.raises(ValueError, match="damping"):
         IKConfig(damping=-1.0)
+
+
+# ---------------------------------------------------------------- the fast solver vs the plain one
+def _reference_validate_transform(T: np.ndarray, atol: float = 1e-5) -> np.ndarray:
+    """The plain checks of :func:`validate_transform` (np.all, np.linalg.det)."""
+    arr = np.asarray(T, dtype=np.float64)
+    if arr.shape != (4, 4) or not np.all(np.isfinite(arr)):
+        raise ValueError("shape or finite")
+    if float(np.abs(arr[3] - [0.0, 0.0, 0.0, 1.0]).max()) > atol:
+        raise ValueError("last row")
+    R = arr[:3, :3]
+    ortho_error = float(np.abs(R.T @ R - np.eye(3)).max())
+    if ortho_error > atol or float(np.linalg.det(R)) <= 0.0:
+        raise ValueError("rotation")
+    out = arr.copy()
+    if ortho_error > 1e-12:
+        u, _, vt = np.linalg.svd(R)
+        out[:3, :3] = u @ vt
+    out[3] = [0.0, 0.0, 0.0, 1.0]
+    return out
+
+
+def _reference_solve_from(ik: PandaIK, target: pin.SE3, q0: np.ndarray) -> tuple[IKResult, int]:
+    """Damped least squares written plainly (all frames' kinematics, np.linalg.solve, np.clip,
+    the active set tested at every step): the formulation ``PandaIK._solve_from`` must match
+    bit for bit. Also returns how many steps dropped a joint at a limit."""
+    cfg = ik.config
+    model, data, fid = ik.model, ik.data, ik._tcp_id
+    lower, upper = ik._lower_safe, ik._upper_safe
+    q = q0.copy()
+    best_q, best_pos, best_rot, best_rank = q.copy(), np.inf, np.inf, np.inf
+    stall_ref, stall_count, iterations, n_blocked = np.inf, 0, 0, 0
+    polish_left = cfg.polish_iterations
+    while True:
+        pin.framesForwardKinematics(model, data, q)
+        oMf = data.oMf[fid]
+        dp = oMf.translation - target.translation
+        rot_vec = pin.log3(oMf.rotation.T @ target.rotation)
+        pos_err, rot_err = np.sqrt(float(dp @ dp)), np.sqrt(float(rot_vec @ rot_vec))
+        rank = pos_err + 0.1 * rot_err
+        if rank < best_rank:
+            best_q, best_pos, best_rot, best_rank = q.copy(), pos_err, rot_err, rank
+        if pos_err <= cfg.position_tolerance_m and rot_err <= cfg.rotation_tolerance_rad:
+            if polish_left == 0 or (pos_err < 1e-10 and rot_err < 1e-9):
+                break
+            polish_left -= 1
+        if iterations >= cfg.max_iterations:
+            break
+        if rank < 0.99 * stall_ref:
+            stall_ref, stall_count = rank, 0
+        else:
+            stall_count += 1
+            if stall_count >= cfg.stall_iterations:
+                break
+        tcpMtarget = oMf.actInv(target)
+        err = pin.log6(tcpMtarget).vector
+        J = pin.computeFrameJacobian(model, data, q, fid, pin.ReferenceFrame.LOCAL)
+        J = pin.Jlog6(tcpMtarget.inverse()) @ J
+        damping = cfg.damping * min(1.0, np.sqrt(float(err @ err))) + 1e-12
+        dq = J.T @ np.linalg.solve(J @ J.T + damping * np.eye(6), err)
+        blocked = ((q <= lower) & (dq < 0.0)) | ((q >= upper) & (dq > 0.0))
+        if blocked.any():
+            n_blocked += 1
+            J[:, blocked] = 0.0
+            dq = J.T @ np.linalg.solve(J @ J.T + damping * np.eye(6), err)
+        step = float(np.abs(dq).max())
+        if step > cfg.max_step_rad:
+            dq *= cfg.max_step_rad / step
+        q = np.clip(q + dq, lower, upper)
+        iterations += 1
+    success = best_pos <= cfg.position_tolerance_m and best_rot <= cfg.rotation_tolerance_rad
+    return IKResult(bool(success), best_q, best_pos, best_rot, iterations), n_blocked
+
+
+def test_solver_matches_the_plain_formulation_bit_for_bit(ik: PandaIK) -> None:
+    """The speed-ups of ``solve_local`` (TCP frame only, direct LAPACK call, active set looked at
+    only at a limit, cheaper validation) must not change a single bit: random reachable targets
+    from near and far seeds, seeds outside the limits (clipped onto them, which exercises the
+    active set), targets out of reach (stall) and rotations that need re-orthonormalising."""
+    rng = np.random.default_rng(1234)
+    n_blocked = n_fail = n_projected = 0
+    for i in range(90):
+        q_true = rng.uniform(ik.lower_limits_rad, ik.upper_limits_rad)
+        T = ik.forward(q_true)
+        kind = i % 5
+        if kind == 0:  # nearby seed: a line-following step
+            seed = q_true + rng.normal(scale=0.02, size=7)
+        elif kind == 1:  # far seed
+            seed = rng.uniform(ik.lower_limits_rad, ik.upper_limits_rad)
+        elif kind == 2:  # seed beyond the limits: clipped onto them
+            seed = q_true + rng.choice([-1.0, 1.0], size=7) * rng.uniform(0.0, 3.0, size=7)
+        elif kind == 3:  # out of reach
+            T[:3, 3] *= rng.uniform(1.5, 2.5)
+            seed = rng.uniform(ik.lower_limits_rad, ik.upper_limits_rad)
+        else:  # rotation off SO(3) by ~1e-9: validate_transform projects it
+            T[:3, :3] += rng.normal(scale=1e-9, size=(3, 3))
+            seed = q_true + rng.normal(scale=0.3, size=7)
+            n_projected += 1
+        T_ref = _reference_validate_transform(T)
+        np.testing.assert_array_equal(validate_transform(T), T_ref)
+        q0 = np.clip(seed, ik._lower_safe, ik._upper_safe)
+        ref, blocked = _reference_solve_from(ik, pin.SE3(T_ref), q0)
+        got = ik.solve_local(T, seed)
+        np.testing.assert_array_equal(got.q_rad, ref.q_rad)
+        assert (got.success, got.position_error_m, got.rotation_error_rad, got.iterations) == (
+            ref.success, ref.position_error_m, ref.rotation_error_rad, ref.iterations), i
+        n_blocked += blocked > 0
+        n_fail += not ref.success
+    # The sample covers the active set, failures and re-orthonormalised targets.
+    assert n_blocked >= 5 and n_fail >= 10 and n_projected > 0
+
+
+def test_validate_transform_rejects_as_the_plain_checks(ik: PandaIK) -> None:
+    rng = np.random.default_rng(8)
+    for _ in range(200):
+        T = ik.forward(rng.uniform(ik.lower_limits_rad, ik.upper_limits_rad))
+        T += rng.normal(size=(4, 4)) * 10.0 ** rng.uniform(-8, -3) * (rng.random((4, 4)) < 0.3)
+        if rng.random() < 0.2:
+            T[:3, 0] *= -1.0  # a reflection
+        try:
+            expected = _reference_validate_transform(T)
+        except ValueError:
+            with pytest.raises(ValueError):
+                validate_transform(T)
+        else:
+            np.testing.assert_array_equal(validate_transform(T), expected)

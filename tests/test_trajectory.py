@@ -13,6 +13,7 @@ from zerograsp_env.trajectory import (
     CartesianPathError,
     JointLimits,
     JointTrajectory,
+    _path_profile,
     plan_cartesian_line,
     plan_joint_motion,
 )
@@ -264,3 +265,41 @@ def test_cartesian_line_rejects_bad_input(ik: PandaIK, q_above: np.ndarray) -> N
     q_at_limit[0] = ik.upper_limits_rad[0]
     with pytest.raises(CartesianPathError, match="margin"):
         plan_cartesian_line(ik, q_at_limit, T_BASE_TCP_ABOVE)
+
+
+class _RecordingIK(PandaIK):
+    """PandaIK that records the targets given to solve_local."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.targets: list[np.ndarray] = []
+
+    def solve_local(self, T_base_tcp_target, q_seed_rad):
+        self.targets.append(np.array(T_base_tcp_target))
+        return super().solve_local(T_base_tcp_target, q_seed_rad)
+
+
+def test_cartesian_line_samples_are_the_plain_per_sample_poses(ik: PandaIK, q_above) -> None:
+    """The line's targets (built for all samples at once) and joints are those of the plain
+    sample-by-sample formulation, bit for bit."""
+    T_goal = T_BASE_TCP_ABOVE.copy()
+    T_goal[:3, 3] += [0.04, -0.03, -0.08]
+    T_goal[:3, :3] = T_goal[:3, :3] @ pin.exp3(np.array([0.1, -0.2, 0.3]))
+    recorder = _RecordingIK()
+    traj = plan_cartesian_line(recorder, q_above, T_goal, dt_s=0.04, max_speed_m_s=0.05)
+    T_start = ik.forward(q_above)
+    p_start, R_start = T_start[:3, 3], T_start[:3, :3]
+    dp = T_goal[:3, 3] - p_start
+    omega = pin.log3(R_start.T @ T_goal[:3, :3])
+    length, angle = float(np.linalg.norm(dp)), float(np.linalg.norm(omega))
+    limits_u = tuple(min(a / length, b / angle) for a, b in zip((0.05, 0.5, 5.0), (0.5, 2.5, 25.0)))
+    _, u = _path_profile(limits_u, 0.04)
+    assert len(recorder.targets) == u.size - 1 == traj.times_s.size - 1
+    q = q_above
+    for k in range(1, u.size):
+        T_k = np.eye(4)
+        T_k[:3, 3] = p_start + u[k] * dp
+        T_k[:3, :3] = R_start @ pin.exp3(u[k] * omega)
+        np.testing.assert_array_equal(recorder.targets[k - 1], T_k)
+        q = ik.solve_local(T_k, q).q_rad
+        np.testing.assert_array_equal(traj.positions_rad[k], q)

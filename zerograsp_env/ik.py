@@ -37,6 +37,15 @@ _NUM_ARM_JOINTS = len(ARM_JOINT_NAMES)
 _RANK_M_PER_RAD = 0.1
 _LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
 _EYE3 = np.eye(3)
+_EYE6 = np.eye(6)
+_EYE6.setflags(write=False)
+try:
+    # The LAPACK gufunc that ``np.linalg.solve(A, b)`` calls for a (n, n) matrix and a (n,)
+    # vector, without that function's Python wrapper (about three quarters of its time on a 6x6
+    # system): the same kernel on the same arrays, so the same bits.
+    from numpy.linalg._umath_linalg import solve1 as _lapack_solve1
+except ImportError:  # pragma: no cover - a numpy without it: the public function
+    _lapack_solve1 = None
 
 
 @dataclass(frozen=True)
@@ -138,13 +147,21 @@ def validate_transform(T: np.ndarray, name: str = "transform", atol: float = 1e-
     arr = np.asarray(T, dtype=np.float64)
     if arr.shape != (4, 4):
         raise ValueError(f"{name} must have shape (4, 4), found {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError(f"{name} must be finite, found {arr.tolist()}")
-    if float(np.abs(arr[3] - _LAST_ROW).max()) > atol:
+    r0, r1, r2, r3 = arr[3].tolist()
+    if max(abs(r0), abs(r1), abs(r2), abs(r3 - 1.0)) > atol:
         raise ValueError(f"{name} last row must be [0, 0, 0, 1], found {arr[3].tolist()}")
     R = arr[:3, :3]
     ortho_error = float(np.abs(R.T @ R - _EYE3).max())
-    det = float(np.linalg.det(R))
+    if ortho_error <= min(atol, 0.1):
+        # |R^T R - I| <= 0.1 entrywise: the eigenvalues of R^T R are >= 0.7 (Gershgorin), so
+        # |det R| >= 0.58 and the triple product (rounding ~1e-16) has the sign of
+        # np.linalg.det(R), at a tenth of its cost.
+        (a, b, c), (d, e, f), (g, h, i) = R.tolist()
+        det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+    else:
+        det = float(np.linalg.det(R))
     if ortho_error > atol or det <= 0.0:
         raise ValueError(
             f"{name} rotation must be orthonormal with det +1, found max |R^T R - I| = "
@@ -167,9 +184,24 @@ def validate_configuration(q_rad: np.ndarray, name: str = "q_rad") -> np.ndarray
     q = np.asarray(q_rad, dtype=np.float64)
     if q.shape != (_NUM_ARM_JOINTS,):
         raise ValueError(f"{name} must have shape ({_NUM_ARM_JOINTS},), found {q.shape}")
-    if not np.all(np.isfinite(q)):
+    if not np.isfinite(q).all():
         raise ValueError(f"{name} must be finite, found {q.tolist()}")
     return q
+
+
+def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.linalg.solve(A, b)`` for one (n, n) float64 system and an (n,) right-hand side.
+
+    Calls the LAPACK gufunc that ``np.linalg.solve`` wraps (same bits, a quarter of the time).
+    A result that is not finite (a singular ``A`` gives NaN) is recomputed by
+    ``np.linalg.solve`` itself, which raises its ``LinAlgError`` where it would.
+    """
+    if _lapack_solve1 is None:
+        return np.linalg.solve(A, b)
+    x = _lapack_solve1(A, b, signature="dd->d")
+    if not math.isfinite(float(x @ x)):
+        return np.linalg.solve(A, b)
+    return x
 
 
 class PandaIK:
@@ -334,7 +366,7 @@ class PandaIK:
 
     # ------------------------------------------------------------------ internals
     def _clip(self, q_rad: np.ndarray) -> np.ndarray:
-        return np.clip(q_rad, self._lower_safe, self._upper_safe)
+        return np.minimum(np.maximum(q_rad, self._lower_safe), self._upper_safe)  # = np.clip
 
     def _frame_id(self, frame_name: str) -> int:
         if not self.model.existFrame(frame_name):
@@ -343,68 +375,80 @@ class PandaIK:
             )
         return self.model.getFrameId(frame_name)
 
-    def _errors(self, oMf: pin.SE3, target: pin.SE3) -> tuple[float, float]:
-        dp = oMf.translation - target.translation
-        rot_vec = pin.log3(oMf.rotation.T @ target.rotation)
-        return math.sqrt(float(dp @ dp)), math.sqrt(float(rot_vec @ rot_vec))
-
     @staticmethod
     def _rank(result: IKResult) -> float:
         return result.position_error_m + _RANK_M_PER_RAD * result.rotation_error_rad
 
     def _solve_from(self, target: pin.SE3, q0: np.ndarray) -> IKResult:
-        """Damped least squares from one seed; ``q0`` is already within the safe limits."""
+        """Damped least squares from one seed; ``q0`` is already within the safe limits.
+
+        Written for speed (Python overhead dominates a 7-joint step): locals instead of
+        attribute look-ups, the target's arrays read once, forward kinematics of the TCP frame
+        only, and the LAPACK kernel of ``np.linalg.solve`` called directly; every floating-point
+        operation is the one of the plain formulation, so the results are the same bits
+        (``tests/test_ik.py`` compares it with a reference copy).
+        """
         cfg = self.config
         model, data, fid = self.model, self.data, self._tcp_id
+        lower, upper = self._lower_safe, self._upper_safe
+        pos_tol, rot_tol = cfg.position_tolerance_m, cfg.rotation_tolerance_rad
+        max_iterations, stall_iterations = cfg.max_iterations, cfg.stall_iterations
+        max_step, base_damping = cfg.max_step_rad, cfg.damping
+        p_target, R_target = target.translation, target.rotation
+        log3, log6, Jlog6, sqrt = pin.log3, pin.log6, pin.Jlog6, math.sqrt
+        forward, frame_placement = pin.forwardKinematics, pin.updateFramePlacement
+        frame_jacobian, LOCAL = pin.computeFrameJacobian, pin.ReferenceFrame.LOCAL
+        minimum, maximum = np.minimum, np.maximum
         q = q0.copy()
-        eye6 = np.eye(6)
-        best_q, best_pos, best_rot = q.copy(), np.inf, np.inf
-        best_rank = np.inf
-        stall_ref, stall_count = np.inf, 0
+        best_q, best_pos, best_rot = q, math.inf, math.inf
+        best_rank = math.inf
+        stall_ref, stall_count = math.inf, 0
         polish_left = cfg.polish_iterations
         iterations = 0
         while True:
-            pin.framesForwardKinematics(model, data, q)
-            oMf = data.oMf[fid]
-            pos_err, rot_err = self._errors(oMf, target)
+            forward(model, data, q)
+            oMf = frame_placement(model, data, fid)  # = framesForwardKinematics' data.oMf[fid]
+            dp = oMf.translation - p_target
+            rot_vec = log3(oMf.rotation.T @ R_target)
+            pos_err, rot_err = sqrt(float(dp @ dp)), sqrt(float(rot_vec @ rot_vec))
             rank = pos_err + _RANK_M_PER_RAD * rot_err
-            if rank < best_rank:
-                best_q, best_pos, best_rot, best_rank = q.copy(), pos_err, rot_err, rank
-            reached = pos_err <= cfg.position_tolerance_m and rot_err <= cfg.rotation_tolerance_rad
-            if reached:
+            if rank < best_rank:  # q is never modified in place: no copy needed
+                best_q, best_pos, best_rot, best_rank = q, pos_err, rot_err, rank
+            if pos_err <= pos_tol and rot_err <= rot_tol:
                 if polish_left == 0 or (pos_err < 1e-10 and rot_err < 1e-9):
                     break
                 polish_left -= 1
-            if iterations >= cfg.max_iterations:
+            if iterations >= max_iterations:
                 break
             # Stall detection: abandon a seed whose error stopped falling.
             if rank < 0.99 * stall_ref:
                 stall_ref, stall_count = rank, 0
             else:
                 stall_count += 1
-                if stall_count >= cfg.stall_iterations:
+                if stall_count >= stall_iterations:
                     break
             # Error twist in the TCP frame and its Jacobian w.r.t. q.
             tcpMtarget = oMf.actInv(target)
-            err = pin.log6(tcpMtarget).vector
-            J = pin.computeFrameJacobian(model, data, q, fid, pin.ReferenceFrame.LOCAL)
-            J = pin.Jlog6(tcpMtarget.inverse()) @ J
+            err = log6(tcpMtarget).vector
+            J = Jlog6(tcpMtarget.inverse()) @ frame_jacobian(model, data, q, fid, LOCAL)
             # Levenberg-Marquardt style: the damping shrinks with the error, so convergence is
             # quadratic near the solution yet steps stay tame far from it or near singularities.
-            damping = cfg.damping * min(1.0, math.sqrt(float(err @ err))) + 1e-12
-            dq = J.T @ np.linalg.solve(J @ J.T + damping * eye6, err)
+            damping = base_damping * min(1.0, sqrt(float(err @ err))) + 1e-12
+            dq = J.T @ _solve(J @ J.T + damping * _EYE6, err)
             # Active set: joints held at a limit that the step pushes further out are dropped
             # from the Jacobian, so the other joints take up the whole error instead of a clipped
-            # remainder (keeps convergence quadratic when a solution lies on a limit).
-            at_lower, at_upper = q <= self._lower_safe, q >= self._upper_safe
-            blocked = (at_lower & (dq < 0.0)) | (at_upper & (dq > 0.0))
-            if blocked.any():
-                J[:, blocked] = 0.0
-                dq = J.T @ np.linalg.solve(J @ J.T + damping * eye6, err)
-            step = float(np.abs(dq).max())
-            if step > cfg.max_step_rad:
-                dq *= cfg.max_step_rad / step
-            q = self._clip(q + dq)
+            # remainder (keeps convergence quadratic when a solution lies on a limit). Only
+            # looked at when some joint is at a limit (q is always clipped into them).
+            at_lower, at_upper = q <= lower, q >= upper
+            if (at_lower | at_upper).any():
+                blocked = (at_lower & (dq < 0.0)) | (at_upper & (dq > 0.0))
+                if blocked.any():
+                    J[:, blocked] = 0.0
+                    dq = J.T @ _solve(J @ J.T + damping * _EYE6, err)
+            step = float(abs(dq).max())
+            if step > max_step:
+                dq *= max_step / step
+            q = minimum(maximum(q + dq, lower), upper)  # = np.clip(q + dq, lower, upper)
             iterations += 1
         success = best_pos <= cfg.position_tolerance_m and best_rot <= cfg.rotation_tolerance_rad
         return IKResult(

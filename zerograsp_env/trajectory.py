@@ -376,10 +376,15 @@ def plan_cartesian_line(
     max_step = joint_limits.velocity * dt_s * (1.0 + _STEP_MARGIN)
     q = np.empty((times.size, _NUM_JOINTS))
     q[0] = q_start
+    # Sample positions and rotation vectors for all k at once (elementwise, the same products
+    # and sums as one sample at a time).
+    positions = p_start + u[:, None] * dp
+    rotvecs = u[:, None] * omega
+    exp3 = pin.exp3
     T_k = np.eye(4)
     for k in range(1, times.size):
-        T_k[:3, 3] = p_start + u[k] * dp
-        T_k[:3, :3] = R_start @ pin.exp3(u[k] * omega)
+        T_k[:3, 3] = positions[k]
+        T_k[:3, :3] = R_start @ exp3(rotvecs[k])
         result = ik.solve_local(T_k, q[k - 1])
         if not result.success:
             raise CartesianPathError(
@@ -388,10 +393,9 @@ def plan_cartesian_line(
                 f"{result.position_error_m:.2e} m, rotation error "
                 f"{result.rotation_error_rad:.2e} rad"
             )
-        step = np.abs(result.q_rad - q[k - 1])
-        too_fast = np.flatnonzero(step > max_step)
-        if too_fast.size:
-            j = int(too_fast[0])
+        step = abs(result.q_rad - q[k - 1])
+        if (step > max_step).any():
+            j = int(np.flatnonzero(step > max_step)[0])
             raise CartesianPathError(
                 f"joint {j + 1} would jump {step[j]:.4f} rad in one {dt_s} s step at sample "
                 f"{k} (u = {u[k]:.3f}); at most {max_step[j]:.4f} rad at "
