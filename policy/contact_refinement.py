@@ -37,7 +37,7 @@ import numpy as np
 
 from zerograsp_env.hand import HandGeometry
 
-__all__ = ["ContactRefinementConfig", "RefinedGrasps", "refine_grasps"]
+__all__ = ["ContactRefinementConfig", "RefinedGrasps", "masked_row_median", "refine_grasps"]
 
 
 @dataclass(frozen=True)
@@ -103,6 +103,39 @@ class RefinedGrasps:
     def valid(self) -> np.ndarray:
         """(G,) bool: refinement found contacts on both sides and the width fits."""
         return self.reason == ""
+
+
+def masked_row_median(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Median of the selected entries of every row, as ``np.ma.median`` computes it.
+
+    Same values as ``np.ma.median(np.ma.masked_array(values, ~mask), axis=1).filled(np.nan)``
+    (the middle value of the sorted selection, or the mean of the two middle ones), but only
+    the selected entries are sorted (one ``lexsort`` by row, then value), which is many times
+    faster when the selection is sparse, as the contact bands are.
+
+    Args:
+        values: (R, C) float array.
+        mask: (R, C) bool, True = entry takes part.
+
+    Returns:
+        (R,) float64 medians; nan for a row without selected entries or with a selected nan.
+    """
+    values = np.asarray(values, dtype=float)
+    mask = np.asarray(mask, dtype=bool)
+    if values.ndim != 2 or mask.shape != values.shape:
+        raise ValueError(f"values / mask: expected the same (R, C) shape, found {values.shape} and {mask.shape}")
+    flat = np.flatnonzero(mask)  # row-major: grouped by row
+    rows = flat // max(values.shape[1], 1)
+    v = values.reshape(-1)[flat]
+    v = v[np.lexsort((v, rows))]  # by row, then value (nan last)
+    counts = np.bincount(rows, minlength=len(values))
+    starts = np.cumsum(counts) - counts
+    out = np.full(len(values), np.nan)
+    ok = counts > 0
+    lo, hi = (starts + (counts - 1) // 2)[ok], (starts + counts // 2)[ok]
+    out[ok] = (0.0 + v[lo] + v[hi]) / 2.0  # numpy's sum starts at +0.0 (the sign of a zero median)
+    out[rows[np.isnan(v)]] = np.nan  # a selected nan makes the median nan (rows is sorted: rows of v)
+    return out
 
 
 def refine_grasps(
@@ -189,8 +222,8 @@ def refine_grasps(
             z_contact = 0.5 * ((qx * in_l).sum(1) / in_l.sum(1) + (qx * in_r).sum(1) / in_r.sum(1))
             if normals is not None:  # outward normals: +y at the left contact, -y at the right one
                 ny = Rg[:, :, 1] @ normals[k].T  # (g, N) normals . y
-                left_q = np.ma.median(np.ma.masked_array(ny, ~in_l), axis=1).filled(np.nan)
-                right_q = np.ma.median(np.ma.masked_array(-ny, ~in_r), axis=1).filled(np.nan)
+                left_q = masked_row_median(ny, in_l)
+                right_q = masked_row_median(-ny, in_r)
                 quality[sel] = np.minimum(left_q, right_q)
             s = y_left - y_right
             centre = 0.5 * (y_left + y_right)

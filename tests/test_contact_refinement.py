@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from policy.contact_refinement import ContactRefinementConfig, refine_grasps
+from policy.contact_refinement import ContactRefinementConfig, masked_row_median, refine_grasps
 from zerograsp_env.hand import MAX_OPENING_M
 
 
@@ -109,3 +109,30 @@ def test_side_shift_centres_the_pads_on_a_round_object(rng):
     on_axis = _in_world(np.c_[x, 0.03 * np.cos(theta), 0.03 * np.sin(theta)])
     centred = refine_grasps(P[None], R[None], [0.07], on_axis)
     assert abs((centred.positions_m[0] - P) @ R[:, 2]) < 1e-3
+
+
+def test_masked_row_median_equals_numpy_ma_median(rng):
+    """The sort-based median of the selected entries of each row gives the values of
+    ``np.ma.median`` bit for bit: odd and even counts, ties, zeros of both signs, infinities,
+    selected and unselected nans, rows without a selected entry and rows of no columns."""
+    import warnings
+
+    for _ in range(400):
+        rows, cols = rng.integers(0, 9), rng.integers(0, 14)
+        v = rng.normal(size=(rows, cols))
+        if rng.random() < 0.3:
+            v = np.round(v, 1)  # ties, +0.0 and -0.0
+        for special in (np.nan, np.inf, -np.inf, -0.0):
+            if rng.random() < 0.2:
+                v[rng.random(v.shape) < 0.1] = special
+        mask = rng.random(v.shape) < rng.random()
+        mask[: rows // 3] = False  # some rows without entries
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # numpy warns on the all-masked rows
+            ref = np.asarray(np.ma.median(np.ma.masked_array(v, ~mask), axis=1).filled(np.nan), float).reshape(-1)
+        got = masked_row_median(v, mask)
+        assert got.shape == (rows,)
+        np.testing.assert_array_equal(got, ref)
+        assert np.array_equal(np.signbit(got), np.signbit(ref))
+    with pytest.raises(ValueError, match="same"):
+        masked_row_median(np.zeros((2, 3)), np.zeros((3, 2), bool))

@@ -209,6 +209,67 @@ def test_estimated_normals_face_the_camera():
     assert torch.allclose(n, expected.expand_as(n), atol=1e-3)
 
 
+def _plain_normals(points: np.ndarray, k: int) -> np.ndarray:
+    """Reference of :func:`estimate_normals`: neighbours as (P, k, 3), numpy's mean and einsum."""
+    from policy.model.octree_input import smallest_eigenvectors
+
+    k = min(k, len(points))
+    _, idx = cKDTree(points).query(points, k=k)
+    nb = points[np.asarray(idx).reshape(len(points), k)]
+    nb = nb - nb.mean(1, keepdims=True)
+    n = smallest_eigenvectors(np.einsum("pki,pkj->pij", nb, nb))
+    away = np.einsum("pi,pi->p", n, points) > 0
+    n[away] = -n[away]
+    return n.astype(np.float32)
+
+
+def test_estimated_normals_equal_the_plain_formulation():
+    """Bit for bit (zero signs too): random clouds, duplicated points, and planes at one depth on
+    a pixel grid, whose centred neighbourhoods have exact zeros."""
+    rng = np.random.default_rng(5)
+    u, v = np.meshgrid(np.arange(-10, 10), np.arange(-10, 10))
+    clouds = [
+        rng.normal(size=(300, 3)) * 0.05 + [0, 0, 0.6],
+        np.repeat(rng.normal(size=(40, 3)), 3, 0),
+        np.round(rng.normal(size=(200, 3)), 1) + [0, 0, 2],
+        np.c_[u.ravel() * 0.6 / F, v.ravel() * 0.6 / F, np.full(u.size, 0.6)],  # z = 0.6 exactly
+        np.c_[rng.normal(size=(150, 2)), np.zeros(150)],
+        rng.normal(size=(5, 3)),
+    ]
+    for pts in clouds:
+        pts = pts.astype(np.float32).astype(np.float64)
+        for k in (3, 10, 16):
+            got = estimate_normals(torch.from_numpy(pts), k).numpy()
+            ref = _plain_normals(pts, k)
+            np.testing.assert_array_equal(got, ref)
+            assert np.array_equal(np.signbit(got), np.signbit(ref))
+
+
+def test_merged_neighbours_equal_ocnn(scenes, cfg):
+    """The neighbours of the merged input and target octrees (by parent, with numpy) are those
+    of ocnn's ``construct_all_neigh`` at every level, dtype included."""
+    import ocnn
+
+    from policy.model.octree_input import _merge, build_input_octree, build_target_octree, object_center_m
+
+    octs_in, octs_gt = [], []
+    for scene in scenes:
+        for obj in scene["objects"]:
+            c = object_center_m(obj["partial_points"])
+            octs_in.append(build_input_octree(obj["partial_points"], obj["partial_colors"], c, cfg))
+            octs_gt.append(build_target_octree(obj["surface_points"], obj["surface_normals"], None, c, cfg)[0])
+    for octs in (octs_in, octs_gt, octs_in[:1]):
+        got = _merge(octs)
+        ref = ocnn.octree.merge_octrees(octs)
+        ref.construct_all_neigh()
+        assert got.depth == ref.depth > got.full_depth + 1
+        for d in range(got.depth + 1):
+            if ref.neighs[d] is None:
+                assert got.neighs[d] is None
+            else:
+                assert got.neighs[d].dtype == ref.neighs[d].dtype and torch.equal(got.neighs[d], ref.neighs[d])
+
+
 def test_closed_form_smallest_eigenvectors_match_lapack():
     """Random covariances, flat (plane-like) ones, a repeated smallest eigenvalue, an isotropic
     and an all-zero matrix: the closed form agrees with eigh up to sign wherever the

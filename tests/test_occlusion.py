@@ -80,6 +80,27 @@ def test_fields_equal_brute_force(small_case):
     assert ref[0, 0].sum() + ref[0, 1].sum() < blocks ** 3  # partly behind a hole
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_fields_equal_the_flags_of_the_block_centres(dtype):
+    """occlusion_fields (projected per axis) gives exactly the flags of occlusion_flags at every
+    block centre: random nodes in front of, around and behind the camera plane, partly outside
+    the image, on a random depth image with holes and labels."""
+    rng = np.random.default_rng(7)
+    h, w = 48, 64
+    depth = torch.from_numpy(np.where(rng.random((h, w)) < 0.1, 0.0, rng.uniform(0.3, 0.9, (h, w))).astype(np.float32))
+    seg = torch.from_numpy(rng.integers(0, 4, (h, w)))
+    K = torch.tensor([[60.0, 0.0, 31.5], [0.0, 60.0, 23.5], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    centers = torch.from_numpy(np.c_[rng.uniform(-0.6, 0.6, (300, 2)), rng.uniform(-0.1, 1.0, 300)]).to(dtype)
+    own = torch.from_numpy(rng.integers(1, 4, 300))
+    for blocks, size in ((8, 0.08), (3, 0.05)):
+        pts = block_centers_m(centers, size, blocks).reshape(len(centers), -1, 3)
+        ref = occlusion_flags(pts, own, depth, seg, K, 0.01).reshape(len(centers), 2, blocks, blocks, blocks)
+        got = occlusion_fields(centers, size, own, depth, seg, K, blocks, 0.01)
+        assert got.dtype == ref.dtype == dtype
+        assert torch.equal(got, ref)
+        assert 0 < ref[:, 0].sum() and 0 < ref[:, 1].sum() and ref.sum() < ref.numel() / 2
+
+
 def test_flags_of_hand_made_points():
     depth = torch.full((4, 4), 0.5)
     depth[0, 0] = 0.0

@@ -78,6 +78,12 @@ def occlusion_fields(node_centers_m: torch.Tensor, node_size_m: float, own_label
                      segmentation: torch.Tensor, intrinsics: torch.Tensor, blocks: int, margin_m: float) -> torch.Tensor:
     """3D occlusion fields of the nodes of one image (see the module docstring).
 
+    The values of :func:`occlusion_flags` at the :func:`block_centers_m` of the nodes, computed
+    without the (N, B^3, 3) block centres: the blocks of a node form an axis-aligned grid, so a
+    block's pixel column u depends on its x and z offsets only and its row v on its y and z
+    offsets only; both are projected on (N, B, B) and only the image look-up and the depth test
+    run per block (the same float operations per block, hence the same flags).
+
     Args:
         node_centers_m: (N, 3) node centres in the camera frame [m].
         node_size_m: Node edge [m].
@@ -87,12 +93,30 @@ def occlusion_fields(node_centers_m: torch.Tensor, node_size_m: float, own_label
         margin_m: Depth margin [m].
 
     Returns:
-        (N, 2, B, B, B) float fields [o_self, o_inter].
+        (N, 2, B, B, B) float fields [o_self, o_inter] (dtype of ``node_centers_m``).
     """
-    n = node_centers_m.shape[0]
-    pts = block_centers_m(node_centers_m, node_size_m, blocks).reshape(n, -1, 3)
-    flags = occlusion_flags(pts, own_label, depth_m, segmentation, intrinsics, margin_m)
-    return flags.reshape(n, 2, blocks, blocks, blocks)
+    n, dtype = node_centers_m.shape[0], node_centers_m.dtype
+    h, w = depth_m.shape
+    K = intrinsics.to(dtype)
+    offs = ((torch.arange(blocks, dtype=dtype, device=node_centers_m.device) + 0.5) / blocks - 0.5) * node_size_m
+    x, y, z = (node_centers_m[:, a, None] + offs for a in range(3))  # (N, B) block coordinates along each axis
+    front = z > 0
+    zs = torch.where(front, z, torch.ones_like(z))[:, None, :]  # (N, 1, B_k)
+    u = torch.floor(K[0, 0] * x[:, :, None] / zs + K[0, 2] + 0.5)  # (N, B_i, B_k)
+    v = torch.floor(K[1, 1] * y[:, :, None] / zs + K[1, 2] + 0.5)  # (N, B_j, B_k)
+    in_u = front[:, None, :] & (u >= 0) & (u < w)
+    in_v = (v >= 0) & (v < h)
+    inside = in_u[:, :, None, :] & in_v[:, None, :, :]  # (N, B_i, B_j, B_k)
+    # outside blocks read a clamped pixel: ``inside`` clears them below
+    pix = v.clamp(0, h - 1).long()[:, None, :, :] * w + u.clamp(0, w - 1).long()[:, :, None, :]
+    d = depth_m.reshape(-1).to(dtype)[pix]
+    lab = segmentation.reshape(-1)[pix]
+    behind = inside & (d > 0) & (z[:, None, None, :] > d + margin_m)
+    own = own_label.to(lab.dtype)[:, None, None, None]
+    out = node_centers_m.new_empty(n, 2, blocks, blocks, blocks)
+    out[:, 0] = behind & (lab == own)
+    out[:, 1] = behind & (lab != own) & (lab != 0)
+    return out
 
 
 class OcclusionEncoder(nn.Module):

@@ -219,9 +219,15 @@ def estimate_normals(points_m: torch.Tensor, k: int) -> torch.Tensor:
         return F.normalize(-torch.from_numpy(pts), dim=1).float()
     k = min(k, n_pts)
     _, nn_idx = cKDTree(pts).query(pts, k=k, workers=-1)
-    nb = pts[np.asarray(nn_idx, dtype=np.int64).reshape(n_pts, k)]  # (P, k, 3)
-    nb = nb - nb.mean(1, keepdims=True)
-    n = smallest_eigenvectors(np.einsum("pki,pkj->pij", nb, nb))
+    nn_idx = np.asarray(nn_idx, dtype=np.int64).reshape(n_pts, k)
+    # neighbours as (3, k, P): the sums over the k neighbours are contiguous vector adds, in
+    # neighbour order (the values of ``nb.mean(1)`` and ``einsum("pki,pkj->pij")`` on (P, k, 3))
+    nb = np.ascontiguousarray(pts.T)[:, nn_idx.T]
+    nb -= nb.sum(1, keepdims=True) / k
+    cov = np.empty((n_pts, 3, 3))
+    for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)):
+        cov[:, i, j] = cov[:, j, i] = (nb[i] * nb[j]).sum(0)
+    n = smallest_eigenvectors(cov)
     away = np.einsum("pi,pi->p", n, pts) > 0
     n[away] = -n[away]
     return torch.from_numpy(n.astype(np.float32))
@@ -345,9 +351,31 @@ def target_features(octree_gt: Octree, targets: dict, depth: int) -> torch.Tenso
     return torch.cat([geometry, full], 1)
 
 
+def _neighbours_by_parent(octree: Octree, depth: int) -> None:
+    """Set ``octree.neighs[depth]`` from the parent level, as ``Octree.construct_neigh_by_parent``.
+
+    The same (nnum[depth], 27) int64 indices (-1 = no neighbour), computed with numpy: the
+    parent's neighbours are mapped to their first child (N, 27) before the expansion to the
+    (N, 8, 27) children, and numpy's single-threaded gathers avoid the cost of torch's
+    intra-op threads on these small arrays (several times faster on 2 busy cores).
+    """
+    child_p = octree.children[depth - 1].numpy()  # (nnum[depth-1],) int32, -1 = leaf
+    neigh_p = octree.neighs[depth - 1].numpy()[child_p >= 0]  # (N, 27) of the non-empty parents
+    first = np.where(neigh_p < 0, -8, child_p[neigh_p].astype(np.int64) * 8)  # -8: none (or a leaf: -1 * 8)
+    neigh = first[:, octree.lut_parent.numpy()] + octree.lut_child.numpy()  # (N, 8, 27); < 0: none
+    np.maximum(neigh, -1, out=neigh)
+    octree.neighs[depth] = torch.from_numpy(neigh.reshape(-1, 27))
+
+
 def _merge(octrees: list[Octree]) -> Octree:
+    """One batch of ``octrees`` with the 3 x 3 x 3 neighbours of every level (as
+    ``Octree.construct_all_neigh``; the sparse levels by :func:`_neighbours_by_parent`)."""
     octree = ocnn.octree.merge_octrees(octrees)
-    octree.construct_all_neigh()
+    for d in range(max(1, octree.start_depth), octree.depth + 1):
+        if d <= octree.full_depth or octree.neighs[d - 1] is None or torch.device(octree.device).type != "cpu":
+            octree.construct_neigh(d)
+        else:
+            _neighbours_by_parent(octree, d)
     return octree
 
 
