@@ -41,8 +41,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from zerograsp_env.camera import depth_to_points_organised
-
 from .instance_clustering import cluster_instances, fill_dropouts
 from .segmentation_config import REFERENCE_PIXELS, DepthSegmentationConfig, workspace_from_layout  # noqa: F401
 from .support_plane import PlaneFit, fit_support_plane
@@ -113,27 +111,34 @@ def segment_instances(
 
     # 1. unproject every pixel to the world (invalid ones get z = 0 and are masked out below)
     z = np.where(valid, depth, 0.0)
-    world = depth_to_points_organised(z, K, T)  # (H, W, 3)
+    world = _world_planes(z, K, T)  # (3, H, W)
 
     # 2. workspace crop
     lo, hi = np.asarray(config.workspace_min_m), np.asarray(config.workspace_max_m)
-    inside = valid & np.all((world >= lo) & (world <= hi), axis=-1)
-    if inside.sum() < 3:
+    inside = valid.copy()
+    for i in range(3):
+        inside &= (world[i] >= lo[i]) & (world[i] <= hi[i])
+    at = np.flatnonzero(inside)  # flat pixel indices of the workspace points, row-major
+    if len(at) < 3:
         return labels
 
     # 3. support plane, foreground = clearly above it
-    pts_inside = world[inside]
-    plane = fit_support_plane(pts_inside, config)
+    coords = [world[i].reshape(-1).take(at) for i in range(3)]  # 3 x (N,)
+    plane = fit_support_plane(np.stack(coords, axis=1), config)
     if plane is None:
         return labels
-    height = np.full((H, W), -np.inf)
-    height[inside] = plane.height(pts_inside)
-    fg = height > config.min_height_above_plane_m
-    if not fg.any():
+    n = plane.normal
+    height = coords[0] * n[0] + coords[1] * n[1] + coords[2] * n[2] + plane.offset  # (N,) [m]
+    above = height > config.min_height_above_plane_m
+    if not above.any():
         return labels
-    fringe = np.zeros((H, W), dtype=bool)
+    fg = np.zeros(H * W, dtype=bool)
+    fg[at[above]] = True
+    fg = fg.reshape(H, W)
+    fringe = np.zeros(H * W, dtype=bool)
     if config.fringe_height_m is not None:
-        fringe = (height > config.fringe_height_m) & ~fg
+        fringe[at[(height > config.fringe_height_m) & ~above]] = True
+    fringe = fringe.reshape(H, W)
 
     # Steps 4-5 only need the foreground's bounding box (plus the growth margin).
     scale = W / 640.0
@@ -143,14 +148,34 @@ def segment_instances(
     v0, v1 = max(0, rows_fg[0] - grow - 1), min(H, rows_fg[-1] + grow + 2)
     u0, u1 = max(0, cols_fg[0] - grow - 1), min(W, cols_fg[-1] + grow + 2)
     crop = (slice(v0, v1), slice(u0, u1))
-    pw = world[crop]  # (h, w, 3) world points of the crop
     labels[crop] = cluster_instances(
-        pw, z[crop], fg[crop], fringe[crop], None if rgb is None else rgb[crop], K, T[:3, 3],
+        world[:, v0:v1, u0:u1], z[crop], fg[crop], fringe[crop], None if rgb is None else rgb[crop], K, T[:3, 3],
         radius, grow, (H, W), config,
     )
     if config.fill_dropouts:
         labels[crop] = fill_dropouts(labels[crop], valid[crop])
     return labels
+
+
+def _world_planes(z: np.ndarray, K: np.ndarray, cam_to_world: np.ndarray) -> np.ndarray:
+    """(3, H, W) world x, y, z [m] of every pixel of a (H, W) z-depth image [m].
+
+    The pinhole unprojection of :func:`zerograsp_env.camera.unproject_pixels` followed by the
+    rigid transform, written as ``t + z * d(u, v)`` with ``d`` the world direction of the
+    pixel's ray per unit depth (an outer sum of a row and a column term): three multiply-adds
+    a pixel, in coordinate planes. Equal to :func:`~zerograsp_env.camera.depth_to_points_organised`
+    up to rounding (a few 1e-16 m).
+    """
+    H, W = z.shape
+    R, t = cam_to_world[:3, :3], cam_to_world[:3, 3]
+    x_per_z = (np.arange(W, dtype=np.float64) - K[0, 2]) / K[0, 0]  # (W,) camera x / z
+    y_per_z = (np.arange(H, dtype=np.float64) - K[1, 2]) / K[1, 1]  # (H,) camera y / z
+    world = np.empty((3, H, W))
+    for i in range(3):
+        np.add((R[i, 0] * x_per_z)[None, :], (R[i, 1] * y_per_z + R[i, 2])[:, None], out=world[i])
+        world[i] *= z
+        world[i] += t[i]
+    return world
 
 
 def segment_observation(

@@ -309,6 +309,10 @@ def test_masks_from_env_depth_match_the_simulator_segmentation():
     assert (visible >= 500).sum() >= 3  # a meaningful scene (two of its objects touch)
     for rgb in (None, obs["rgb"]):  # depth alone, and with the colour cues
         pred = segment_instances(obs["depth"], obs["intrinsics"], obs["cam_to_world"], rgb=rgb)
+        reference = _reference_segment(
+            obs["depth"], obs["intrinsics"], obs["cam_to_world"], DepthSegmentationConfig(), rgb
+        )
+        np.testing.assert_array_equal(pred, reference)
         ious = _best_ious(pred, truth)
         for g in np.flatnonzero(visible >= 500):
             assert ious[g] >= 0.7, (rgb is not None, g + 1, ious)
@@ -345,17 +349,252 @@ def test_fill_dropouts_matches_a_per_pixel_vote():
     assert (out != labels).any()
 
 
-@pytest.mark.parametrize("dv, du", [(0, 3), (3, 0), (2, -3), (-3, 2), (-1, -1)])
-def test_shift_is_a_neighbour_lookup(dv, du):
-    from policy.instance_clustering import _shift
+@pytest.mark.parametrize("dv, du", [(0, 1), (1, 0), (1, 1), (1, -1), (3, -2), (0, 4)])
+def test_pairs_are_neighbour_lookups(dv, du):
+    from policy.instance_clustering import _pairs
 
-    x = np.arange(7 * 9 * 2, dtype=float).reshape(7, 9, 2)
-    y = _shift(x, dv, du, np.nan)
-    for v in range(7):
-        for u in range(9):
-            if 0 <= v + dv < 7 and 0 <= u + du < 9:
-                np.testing.assert_array_equal(y[v, u], x[v + dv, u + du])
-            else:
-                assert np.all(np.isnan(y[v, u]))
-    b = _shift(x[..., 0] > 20, dv, du, False)
-    assert b.dtype == bool and b.shape == (7, 9)
+    mask = np.random.default_rng(1).random((7, 9)) < 0.6
+    expected = [v * 9 + u for v in range(7) for u in range(9)
+                if 0 <= v + dv < 7 and 0 <= u + du < 9 and mask[v, u] and mask[v + dv, u + du]]
+    np.testing.assert_array_equal(_pairs(mask, dv, du), expected)
+
+
+def test_box_sum_dilate_and_world_planes_match_scipy_and_the_camera_model():
+    from scipy import ndimage
+
+    from policy.instance_clustering import _box_sum, _dilate
+    from policy.instance_segmentation import _world_planes
+    from zerograsp_env.camera import depth_to_points_organised
+
+    rng = np.random.default_rng(2)
+    x = rng.random((23, 31))
+    for r in (1, 2):
+        expected = ndimage.uniform_filter(x, 2 * r + 1, mode="constant") * (2 * r + 1) ** 2
+        np.testing.assert_allclose(_box_sum(x, r), expected, rtol=1e-12, atol=1e-12)
+    mask = rng.random((23, 31)) < 0.1
+    for iterations in (1, 2):
+        cross = ndimage.binary_dilation(mask, iterations=iterations)
+        np.testing.assert_array_equal(_dilate(mask, iterations, square=False), cross)
+        np.testing.assert_array_equal(_dilate(mask, iterations, square=True),
+                                      ndimage.binary_dilation(mask, np.ones((3, 3), bool), iterations=iterations))
+    depth, _ = render(SCENE)
+    np.testing.assert_allclose(np.moveaxis(_world_planes(depth.astype(np.float64), K, CAM), 0, -1),
+                               depth_to_points_organised(depth.astype(np.float64), K, CAM), rtol=0, atol=1e-12)
+
+
+def test_grow_labels_matches_a_sweep_over_all_edges():
+    from policy.instance_clustering import _grow_labels
+
+    rng = np.random.default_rng(3)
+    n, E = 400, 900
+    ga, gb = rng.integers(0, n, E), rng.integers(0, n, E)
+    flat = np.where(rng.random(n) < 0.05, rng.integers(1, 6, n), 0)
+    expected = flat.copy()
+    for _ in range(6):  # every step: all edges, ga -> gb first, the last write winning
+        grow_b = (expected[ga] > 0) & (expected[gb] == 0)
+        grow_a = (expected[gb] > 0) & (expected[ga] == 0)
+        expected[gb[grow_b]] = expected[ga[grow_b]]
+        expected[ga[grow_a]] = expected[gb[grow_a]]
+    _grow_labels(flat, ga, gb, 6)
+    np.testing.assert_array_equal(flat, expected)
+    assert 0 < (expected > 0).sum() < n
+
+
+# ----------------------------------------------------------------------------------------------
+# The whole pipeline against a dense per-image reference (the straightforward formulation the
+# fast path replaced: every test on whole shifted images, scipy.ndimage filters, COO graph).
+
+
+def _sqdist(a, b):
+    return np.einsum("...i,...i->...", a - b, a - b)
+
+
+def _reference_edges(pw, fg, thr, chroma, dark, max_chroma):
+    """Dense reference of the connected neighbour pairs: (h, w, 3) points, (h, w) masks."""
+    h, w = fg.shape
+    idx = np.arange(h * w).reshape(h, w)
+    ea, eb = [], []
+    for dv, du in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        a = (slice(0, h - dv), slice(max(0, -du), w - max(0, du)))
+        b = (slice(dv, h), slice(max(0, du), w - max(0, -du)))
+        keep = fg[a] & fg[b] & (_sqdist(pw[a], pw[b]) < np.minimum(thr[a], thr[b]) ** 2)
+        if chroma is not None:
+            keep &= ~((np.linalg.norm(chroma[a] - chroma[b], axis=-1) > max_chroma) & ~dark[a] & ~dark[b])
+        ea.append(idx[a][keep])
+        eb.append(idx[b][keep])
+    return np.concatenate(ea), np.concatenate(eb)
+
+
+def _reference_creases(pts, seed, thr, cam_pos, radius, ratio):
+    """Dense reference of the concave-crease test on whole shifted images ((h, w, 3) points)."""
+    from scipy import ndimage
+
+    def shift(x, dv, du, fill):  # y[v, u] = x[v + dv, u + du]
+        return ndimage.shift(x, (-dv, -du) + (0,) * (x.ndim - 2), order=0, mode="constant", cval=fill, prefilter=False)
+
+    ray = pts - cam_pos
+    ray /= np.linalg.norm(ray, axis=-1, keepdims=True) + 1e-300
+    crease = np.zeros(seed.shape, bool)
+    for dv, du in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        sv, su = dv * radius, du * radius
+        p_minus, p_plus = shift(pts, -sv, -su, np.nan), shift(pts, sv, su, np.nan)
+        ok = seed & shift(seed, -sv, -su, False) & shift(seed, sv, su, False)
+        with np.errstate(invalid="ignore"):
+            reach2 = (1.5 * radius * thr) ** 2
+            ok &= (_sqdist(p_plus, pts) < reach2) & (_sqdist(p_minus, pts) < reach2)
+            behind = np.einsum("...i,...i->...", pts - 0.5 * (p_plus + p_minus), ray)
+            crease |= ok & (behind > ratio * np.sqrt(_sqdist(p_plus, p_minus)))
+    return crease
+
+
+def test_edges_and_creases_match_dense_references():
+    """Pixel-level checks of the gathered tests (finer than the label images): every
+    connected pair, colour cut and crease pixel, on noisy points with random masks and colours."""
+    from policy.instance_clustering import _concave_creases, _grid_edges
+    from zerograsp_env.camera import depth_to_points_organised
+
+    depth, truth = render(SCENE)
+    rng = np.random.default_rng(5)
+    depth = depth.astype(np.float64) + rng.normal(0.0, 0.001, depth.shape)
+    pw = depth_to_points_organised(depth, K, CAM)
+    fg = rng.random(depth.shape) < 0.9
+    thr = rng.uniform(0.5, 2.0, depth.shape) * depth / F  # about the pixel footprint: the reach tests bind
+    chroma = rng.dirichlet((20, 20, 20), size=depth.shape)
+    dark = rng.random(depth.shape) < 0.2
+    planes = tuple(np.ascontiguousarray(pw[..., i]).reshape(-1) for i in range(3))
+    flat_chroma = tuple(np.ascontiguousarray(chroma[..., i]).reshape(-1) for i in range(3))
+    for c, dk in ((None, None), (flat_chroma, dark.reshape(-1))):
+        ea, eb = _grid_edges(planes, fg, thr.reshape(-1), 8, c, dk, 0.1)
+        ra, rb = _reference_edges(pw, fg, thr, None if c is None else chroma, dark, 0.1)
+        np.testing.assert_array_equal(ea, ra)
+        np.testing.assert_array_equal(eb, rb)
+    assert 0 < len(ra) < len(_reference_edges(pw, fg, thr, None, None, 0.1)[0])  # some colour cuts
+    seed = (truth > 0) & (rng.random(depth.shape) < 0.97)
+    for radius in (1, 2, 3):
+        crease = _concave_creases(planes, seed, thr.reshape(-1), CAM[:3, 3], radius, 0.25)
+        np.testing.assert_array_equal(crease, _reference_creases(pw, seed, thr, CAM[:3, 3], radius, 0.25))
+        assert crease.sum() > 20
+
+
+def _reference_segment(depth_m, K_, T, config, rgb=None):
+    from scipy import ndimage, sparse
+    from scipy.sparse.csgraph import connected_components
+
+    from policy.segmentation_config import REFERENCE_PIXELS
+    from zerograsp_env.camera import depth_to_points_organised
+
+    depth = np.asarray(depth_m, dtype=np.float64)
+    H, W = depth.shape
+    labels = np.zeros((H, W), np.int32)
+    valid = np.isfinite(depth) & (depth > 0)
+    z = np.where(valid, depth, 0.0)
+    world = depth_to_points_organised(z, K_, T)
+    inside = valid & np.all((world >= config.workspace_min_m) & (world <= config.workspace_max_m), axis=-1)
+    if inside.sum() < 3 or (plane := fit_support_plane(world[inside], config)) is None:
+        return labels
+    height = np.full((H, W), -np.inf)
+    height[inside] = plane.height(world[inside])
+    seed = height > config.min_height_above_plane_m
+    if not seed.any():
+        return labels
+    fringe = (height > config.fringe_height_m) & ~seed
+    radius = max(1, round(config.crease_radius_px * W / 640))
+    grow = 2 * radius + 2 + round(config.fringe_grow_px * W / 640)
+    rows, cols = np.flatnonzero(seed.any(axis=1)), np.flatnonzero(seed.any(axis=0))
+    crop = (slice(max(0, rows[0] - grow - 1), min(H, rows[-1] + grow + 2)),
+            slice(max(0, cols[0] - grow - 1), min(W, cols[-1] + grow + 2)))
+    pw, zc, seed, fringe = world[crop], z[crop], seed[crop], fringe[crop]
+    h, w = seed.shape
+    fg = seed | fringe
+    thr = np.maximum(config.connect_distance_m, config.connect_pixel_factor * zc / (0.5 * (K_[0, 0] + K_[1, 1])))
+    chroma = None
+    if rgb is not None:
+        c = np.asarray(rgb, np.float64)[crop]
+        chroma, dark = c / np.maximum(c.sum(-1), 1e-9)[..., None], c.sum(-1) / 3 < config.chroma_min_intensity
+    ea, eb = _reference_edges(pw, fg, thr, chroma, None if chroma is None else dark, config.max_chroma_difference)
+    pts, size = pw, 2 * round(config.crease_smooth_px * W / 640) + 1
+    if size > 1:  # box filter normalised over the seed pixels
+        wsum = ndimage.uniform_filter(seed.astype(float), size, mode="constant")
+        pts = np.stack(
+            [ndimage.uniform_filter(np.where(seed, pw[..., i], 0.0), size, mode="constant") for i in range(3)], -1
+        )
+        pts /= np.maximum(wsum, 1e-9)[..., None]
+    crease = _reference_creases(pts, seed, thr, T[:3, 3], radius, config.crease_ratio)
+    n_nb = ndimage.correlate(crease.astype(int), np.ones((3, 3), int), mode="constant") - crease
+    crease &= n_nb >= config.crease_min_neighbors
+    crease = (seed & ndimage.binary_dilation(crease, iterations=config.crease_dilate_px)) | fringe
+    flat_crease = crease.reshape(-1)
+    seed_edge = ~flat_crease[ea] & ~flat_crease[eb]
+    seeds = np.flatnonzero(fg & ~crease)
+    compact = np.full(h * w, -1)
+    compact[seeds] = np.arange(len(seeds))
+    rc = (compact[ea[seed_edge]], compact[eb[seed_edge]])
+    graph = sparse.coo_matrix((np.ones(seed_edge.sum()), rc), (len(seeds),) * 2)
+    flat = np.zeros(h * w, np.int64)
+    flat[seeds] = connected_components(graph, directed=False)[1] + 1
+    for _ in range(grow):
+        grow_b, grow_a = (flat[ea] > 0) & (flat[eb] == 0), (flat[eb] > 0) & (flat[ea] == 0)
+        flat[eb[grow_b]] = flat[ea[grow_b]]
+        flat[ea[grow_a]] = flat[eb[grow_a]]
+    if chroma is not None:  # merge touching components of one mean colour
+        la, lb = flat[ea], flat[eb]
+        t = (la > 0) & (lb > 0) & (la != lb)
+        n = int(flat.max()) + 1
+        lit = (flat > 0) & ~dark.reshape(-1)
+        counts = np.bincount(flat[lit], minlength=n)
+        mean = np.stack([np.bincount(flat[lit], chroma.reshape(-1, 3)[lit, i], n) for i in range(3)], 1)
+        mean /= np.maximum(counts, 1)[:, None]
+        pairs, contact = np.unique(np.minimum(la[t], lb[t]) * n + np.maximum(la[t], lb[t]), return_counts=True)
+        a, b = pairs // n, pairs % n
+        ok = (contact >= config.merge_min_contact_px) & (counts[a] > 0) & (counts[b] > 0)
+        ok &= np.linalg.norm(mean[a] - mean[b], axis=1) < config.merge_chroma_difference
+        merged = sparse.coo_matrix((np.ones(ok.sum()), (a[ok], b[ok])), (n, n))
+        root = connected_components(merged, directed=False)[1] + 1
+        root[0] = 0
+        flat = root[flat]
+    nodes = np.flatnonzero(flat)
+    ids, first, sizes = np.unique(flat[nodes], return_index=True, return_counts=True)
+    kept = np.flatnonzero(sizes >= max(1, round(config.min_pixels * H * W / REFERENCE_PIXELS)))
+    order = kept[np.lexsort((first[kept], -sizes[kept]))]
+    new_label = np.zeros(int(ids.max(initial=0)) + 1, np.int32)
+    new_label[ids[order]] = np.arange(1, len(order) + 1)
+    out = new_label[flat].reshape(h, w)
+    holes = ~valid[crop]  # no-return pixels won by one object's majority of valid neighbours
+    ring = np.ones((3, 3), int)
+    ring[1, 1] = 0
+    votes = np.stack([ndimage.correlate(((out == k) & ~holes).astype(int), ring, mode="constant")
+                      for k in range(out.max() + 1)])
+    if len(votes) > 1:
+        best = votes[1:].argmax(0) + 1
+        bv = np.take_along_axis(votes, best[None], 0)[0]
+        win = holes & (bv > votes[0]) & (2 * bv > votes[1:].sum(0))
+        out[win] = best[win]
+    labels[crop] = out
+    return labels
+
+
+def _reference_scenes():
+    depth, truth = render(SCENE)
+    rng = np.random.default_rng(4)
+    noisy = depth + rng.normal(0.0, 0.0007, depth.shape).astype(np.float32)
+    noisy[rng.random(depth.shape) < 0.003] = 0.0
+    rgb = _paint(truth, {1: (200, 40, 40), 2: (40, 60, 200), 3: (40, 180, 60), 4: (40, 60, 200), 5: (40, 60, 200)})
+    yield depth, None
+    yield noisy, None
+    yield noisy, rgb
+    step = [Box((0.02, -0.08), (0.05, 0.07, 0.09)), Box((0.07, -0.08), (0.05, 0.07, 0.035))]
+    depth, truth = render(SCENE[3:] + step)
+    yield depth, _paint(truth, {1: (40, 60, 200), 2: (200, 40, 40), 3: (40, 180, 60), 4: (40, 180, 60)})
+
+
+def test_fast_path_matches_the_dense_reference():
+    """Same label image as the dense reference (the default config's parameters at this
+    resolution): foreground, fringe, creases, colour cuts and merges, dropouts."""
+    cfg = WORKSPACE
+    assert cfg.crease_dilate_px == 1 and cfg.fringe_height_m is not None  # what the reference assumes
+    n_objects = 0
+    for depth, rgb in _reference_scenes():
+        pred = segment_instances(depth, K, CAM, cfg, rgb=rgb)
+        np.testing.assert_array_equal(pred, _reference_segment(depth, K, CAM, cfg, rgb))
+        n_objects += pred.max()
+    assert n_objects >= 15
