@@ -48,6 +48,57 @@ def _fit_plane_lstsq(points: np.ndarray, up: np.ndarray) -> tuple[np.ndarray, fl
     return n, float(-n @ centroid)
 
 
+def _sorted_sample(rng: np.random.Generator, n: int, k: int) -> np.ndarray:
+    """``np.sort(rng.choice(n, k, replace=False))``: k distinct indices in [0, n), ascending.
+
+    The draw is the same (same generator stream); the sort is a mask scan, which is cheaper
+    than sorting k integers. The ascending order keeps the subsample in the input's order,
+    which later steps depend on (which points the score sample picks, summation order).
+    """
+    mask = np.zeros(n, dtype=bool)
+    mask[rng.choice(n, k, replace=False)] = True
+    return np.flatnonzero(mask)
+
+
+# Points per block of the hypothesis scoring: keeps the (block, I) distance matrix cache-sized
+# and the matrix product small enough for BLAS to run it on one thread (threads cost more than
+# they save on a product with inner dimension 3, above all on a loaded machine).
+_SCORE_BLOCK_MACS = 1 << 18
+
+
+def _inlier_counts(sample: np.ndarray, normals: np.ndarray, offsets: np.ndarray, thr: float) -> np.ndarray:
+    """Inliers per hypothesis: ``(np.abs(sample @ normals.T + offsets) < thr).sum(axis=0)``.
+
+    Args:
+        sample: (S, 3) score points [m].
+        normals: (I, 3) hypothesis unit normals.
+        offsets: (I,) hypothesis offsets [m].
+        thr: Inlier distance threshold [m].
+
+    Returns:
+        (I,) int64 inlier counts. Computed block-wise over the points with in-place buffers.
+        Each entry of a block's product is the same 3-term dot product as in the one-shot
+        expression (the BLAS kernel's per-entry order does not depend on the row count; not
+        a BLAS guarantee, so tests/test_support_plane.py checks the counts and the fit
+        bitwise against the one-shot reference).
+    """
+    num_hyp = len(normals)
+    block = max(1, _SCORE_BLOCK_MACS // (3 * num_hyp))
+    normals_t = normals.T
+    dist = np.empty((min(block, len(sample)), num_hyp))
+    close = np.empty(dist.shape, dtype=bool)
+    counts = np.zeros(num_hyp, dtype=np.int64)
+    for start in range(0, len(sample), block):
+        rows = sample[start : start + block]
+        d, c = dist[: len(rows)], close[: len(rows)]
+        np.matmul(rows, normals_t, out=d)
+        d += offsets
+        np.abs(d, out=d)
+        np.less(d, thr, out=c)
+        counts += np.count_nonzero(c, axis=0)
+    return counts
+
+
 def fit_support_plane(points_m: np.ndarray, config: DepthSegmentationConfig = DepthSegmentationConfig()) -> PlaneFit | None:
     """Deterministic RANSAC + least-squares fit of the dominant near-horizontal plane.
 
@@ -68,10 +119,10 @@ def fit_support_plane(points_m: np.ndarray, config: DepthSegmentationConfig = De
     up = up / np.linalg.norm(up)
     rng = np.random.default_rng(config.ransac_seed)
     if len(pts) > config.ransac_refine_points:
-        pts = pts[np.sort(rng.choice(len(pts), config.ransac_refine_points, replace=False))]
+        pts = np.take(pts, _sorted_sample(rng, len(pts), config.ransac_refine_points), axis=0)
     sample = pts
     if len(pts) > config.ransac_score_points:
-        sample = pts[np.sort(rng.choice(len(pts), config.ransac_score_points, replace=False))]
+        sample = np.take(pts, _sorted_sample(rng, len(pts), config.ransac_score_points), axis=0)
     tri = sample[rng.integers(0, len(sample), size=(config.ransac_iterations, 3))]  # (I, 3, 3)
     normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     norms = np.linalg.norm(normals, axis=1)
@@ -84,7 +135,7 @@ def fit_support_plane(points_m: np.ndarray, config: DepthSegmentationConfig = De
     normals, anchors = normals[ok], tri[ok, 0]
     offsets = -np.einsum("ij,ij->i", normals, anchors)
     thr = config.ransac_inlier_threshold_m
-    counts = (np.abs(sample @ normals.T + offsets) < thr).sum(axis=0)  # (I,)
+    counts = _inlier_counts(sample, normals, offsets, thr)  # (I,)
     best = int(np.argmax(counts))  # first maximum: deterministic
     n, d = normals[best], float(offsets[best])
     inliers = np.abs(pts @ n + d) < thr
