@@ -304,6 +304,86 @@ def test_counts_at_every_backoff_match_the_reference_in_small_chunks():
     assert n_coll.min() < n_coll.max() and n_between.max() > 0  # grasps in and out of collision
 
 
+def _face_points(hand, width_m, jitter_m=0.0):
+    """(N, 3) points in the gripper frame on the faces, edges and corners of every hand box and
+    of the closing region at opening ``width_m`` (``jitter_m`` = 0), or those points moved by
+    ``jitter_m`` [m] off every face they lie on, in all eight directions (in and out)."""
+    signs = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], dtype=float)
+    shifts = jitter_m * signs if jitter_m else np.zeros((1, 3))
+    out = []
+    for lo, hi in [*hand.boxes(width_m), hand.closing_region(width_m)]:
+        levels = np.stack([lo, (lo + hi) / 2, hi])  # (3, 3): min, middle, max per axis
+        grid = np.stack(np.meshgrid(*levels.T, indexing="ij"), axis=-1).reshape(-1, 3)  # 27 points
+        out.append((grid[:, None] + shifts).reshape(-1, 3))
+    return np.unique(np.concatenate(out), axis=0)
+
+
+def test_counts_of_points_exactly_on_the_box_faces_match_the_reference():
+    """Inclusive box bounds, the closing region strictly inside |y| < w / 2: grasps whose frames
+    are signed axis permutations at the origin turn the points exactly (no rounding), so every
+    point on a face is decided by the bound itself; the neighbours one float step off too."""
+    from zerograsp_env.hand import _count_points_in_hand
+
+    hand = HandGeometry()
+    frames = [np.eye(3), TOP_DOWN, np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]),
+              np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])]
+    widths = (0.0, 0.03, MAX_OPENING_M)
+    R = np.array([r for r in frames for _ in widths])
+    W = np.array([w for _ in frames for w in widths])
+    P = np.zeros((len(R), 3))
+    local = np.concatenate([_face_points(hand, w) for w in widths])
+    local = np.concatenate([local, np.nextafter(local, np.inf), np.nextafter(local, -np.inf)])
+    pts = np.concatenate([local @ r.T for r in frames])  # the same points in every grasp frame
+    n_coll, n_between = _count_points_in_hand(P, R, W, pts, hand)
+    ref_coll, ref_between = _brute_force_counts(P, R, W, pts, hand)
+    assert np.array_equal(n_coll[:, 0], ref_coll) and np.array_equal(n_between[:, 0], ref_between)
+    assert ref_between.min() > 0 or W.min() == 0.0
+    # a point on a pad face (|y| = w / 2) is in the pad and not between the fingers
+    face = np.array([[0.0, 0.015, 0.0], [0.0, -0.015, 0.0]])
+    n_coll, n_between = _count_points_in_hand(P[:1], R[:1], np.array([0.03]), face, hand)
+    assert n_coll[0, 0] == 2 and n_between[0, 0] == 0
+
+
+@pytest.mark.parametrize("max_pairs", (1, 5000, 10**7))
+def test_counts_near_the_faces_at_every_backoff_match_the_reference(max_pairs):
+    """Random poses and openings, points within 0.1 µm of every face of every box and of the
+    closing region at each back-off (in and out), plus a cloud around the grasps; unsorted,
+    repeated back-offs and every chunk size give the reference's counts."""
+    from scipy.spatial.transform import Rotation
+
+    from zerograsp_env.hand import _count_points_in_hand
+
+    rng = np.random.default_rng(7)
+    hand = HandGeometry()
+    G = 12
+    P = rng.uniform([0.4, -0.1, 0.02], [0.6, 0.1, 0.1], (G, 3))
+    R = Rotation.random(G, random_state=8).as_matrix()
+    W = np.concatenate([[0.0, MAX_OPENING_M], rng.uniform(0.0, MAX_OPENING_M, G - 2)])
+    offsets = np.array([0.02, 0.0, 0.005, 0.005, 0.0125])
+    pts = [rng.normal(P.mean(axis=0), 0.06, (3000, 3))]
+    for p, r, w in zip(P, R, W):
+        for off in offsets[[0, 2, 4]]:
+            pts.append(_face_points(hand, w, jitter_m=1e-7) @ r.T + (p - off * r[:, 0]))
+    pts = np.concatenate(pts)
+    n_coll, n_between = _count_points_in_hand(P, R, W, pts, hand, offsets, max_pairs=max_pairs)
+    for k, off in enumerate(offsets):
+        ref_coll, ref_between = _brute_force_counts(P - off * R[:, :, 0], R, W, pts, hand)
+        assert np.array_equal(n_coll[:, k], ref_coll), f"offset {off}"
+        assert np.array_equal(n_between[:, k], ref_between), f"offset {off}"
+    assert n_coll.min() > 0 and n_between[2:].min() > 0
+
+
+def test_counts_without_points_grasps_or_offsets():
+    from zerograsp_env.hand import _count_points_in_hand
+
+    hand = HandGeometry()
+    one = (np.zeros((1, 3)), np.eye(3)[None], np.array([0.05]))
+    for counts in (_count_points_in_hand(*one, np.zeros((0, 3)), hand, np.zeros(2)),
+                   _count_points_in_hand(np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0), np.zeros((5, 3)), hand)):
+        assert all(c.dtype == np.int64 and not c.any() for c in counts)
+    assert _count_points_in_hand(*one, np.zeros((1, 3)), hand, np.zeros(0))[0].shape == (1, 0)
+
+
 def test_backoff_lifts_a_grasp_out_of_the_table_and_keeps_the_object_between_the_pads():
     from zerograsp_env.hand import deepest_free_backoff
 

@@ -321,27 +321,33 @@ def deepest_free_backoff(
 
 def _count_points_in_hand(
     P: np.ndarray, R: np.ndarray, W: np.ndarray, pts: np.ndarray, hand: HandGeometry,
-    backoffs_m: np.ndarray = np.zeros(1), max_pairs: int = 500_000,
+    backoffs_m: np.ndarray = np.zeros(1), max_pairs: int = 131_072,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Points inside the hand boxes (a point in two boxes counts once) and between the pads,
     with the TCP moved back along the approach by each of the S ``backoffs_m`` [m].
 
-    Dense and vectorised: every point is moved into every grasp frame (torch, float32, in
-    chunks of at most ``max_pairs`` grasp-point pairs), then tested against the boxes of
-    :meth:`HandGeometry.boxes` with the same inclusive bounds (each right-finger box is the
-    mirror image of a left-finger box across the approach axis, so one test on ``|y|`` covers
-    both; palm and wrist need not be centred); the closing region is
-    :meth:`HandGeometry.closing_region`, strictly inside ``|y| < w / 2``.
+    The boxes are those of :meth:`HandGeometry.boxes`, with inclusive bounds (each right-finger
+    box is the mirror image of a left-finger box across the approach axis, so one test on
+    ``|y|`` covers both; palm and wrist need not be centred); the closing region is
+    :meth:`HandGeometry.closing_region`, strictly inside ``|y| < w / 2``. A back-off of s adds s
+    to a point's gripper x, so the box ``x0 <= x <= x1`` holds it at offset s when
+    ``x0 - s <= x <= x1 - s``.
 
-    A broad phase first keeps the grasp-point pairs inside the envelope of every box and the
-    closing region over all offsets; only those get the exact tests. Every point is moved into
-    a grasp frame once for all offsets (a back-off of s adds s to its x).
+    Two phases, in chunks of at most ``max_pairs`` grasp-point pairs (numpy only, no BLAS):
+
+    * broad phase, every pair: the points in each grasp's frame in float32, kept if inside the
+      envelope of the finger boxes and the closing region or the envelope of palm and wrist,
+      over all offsets (widened by far more than float32's rounding);
+    * exact phase, the pairs kept: gripper coordinates in float64, ``(p - P) @ R``; the y / z
+      tests (independent of the offset) give each pair a bit pattern (one bit per box, one for
+      the closing region), its x a bin among the sorted thresholds ``x0 - s`` and
+      ``nextafter(x1 - s, inf)`` of every box and offset (one ``searchsorted``); a table of
+      (pattern, bin) then says at which offsets the pair is in a box / between the fingers,
+      and the per-grasp counts are histograms of (pattern, bin) times that table.
 
     Returns:
         ``(points_in_collision, points_between_fingers)``, each (G, S) int64.
     """
-    import torch
-
     boxes = hand.boxes(0.0)
     sides = np.asarray(HAND_BOX_SIDES)
     if len(boxes) != len(sides):
@@ -352,42 +358,87 @@ def _count_points_in_hand(
     if not np.array_equal(right, mirror):
         raise ValueError("hand.boxes: the right-finger boxes are not the mirror images of the left ones")
     (base, _, h_lo), (tip, _, h) = hand.closing_region(0.0)
-    # Broad phase: the envelope of every box and the closing region in the gripper frame (|y|
-    # up to the widest opening's finger boxes); only points inside it get the exact tests.
-    every = np.concatenate([boxes, [[[base, 0.0, h_lo], [tip, 0.0, h]]]])
-    (x_lo, _, z_lo), (x_hi, _, z_hi) = every[:, 0].min(0), every[:, 1].max(0)
-    y_hi = max(float(np.max(W)) / 2 + float(left[:, 1, 1].max()), float(np.abs(rigid[:, :, 1]).max()), float(np.max(W)) / 2)
-    offsets = np.asarray(backoffs_m, dtype=np.float32).reshape(-1)
-    x_lo, x_hi = x_lo - float(offsets.max()), x_hi - float(offsets.min())
-    pts_t = torch.from_numpy(np.ascontiguousarray(pts, dtype=np.float32))
-    n_coll = np.zeros((len(P), len(offsets)), dtype=np.int64)
-    n_between = np.zeros((len(P), len(offsets)), dtype=np.int64)
-    chunk = max(1, max_pairs // len(pts))
-    with torch.no_grad():
-        for s in range(0, len(P), chunk):
-            Rg = torch.from_numpy(np.ascontiguousarray(R[s : s + chunk], dtype=np.float32))
-            Pg = torch.from_numpy(np.ascontiguousarray(P[s : s + chunk], dtype=np.float32))
-            half_w_g = torch.from_numpy(np.ascontiguousarray(W[s : s + chunk] / 2, dtype=np.float32))
-            q = torch.einsum("nk,gkj->gnj", pts_t, Rg) - torch.einsum("gk,gkj->gj", Pg, Rg)[:, None]
-            near = ((q[..., 0] >= x_lo) & (q[..., 0] <= x_hi) & (q[..., 2] >= z_lo) & (q[..., 2] <= z_hi)
-                    & (q[..., 1].abs() <= y_hi))
-            g, n = near.nonzero(as_tuple=True)
-            qn, half_w = q[g, n], half_w_g[g]  # (M, 3), (M,)
-            qy, qz, ay = qn[:, 1], qn[:, 2], qn[:, 1].abs()
-            # the y / z part of every box test does not depend on the back-off: once per chunk
-            boxes_yz = [((x0, x1), (qz >= z0) & (qz <= z1) & (ay >= half_w + y0) & (ay <= half_w + y1))
-                        for (x0, y0, z0), (x1, y1, z1) in left.tolist()]  # each with its mirror image
-            boxes_yz += [((x0, x1), (qy >= y0) & (qy <= y1) & (qz >= z0) & (qz <= z1))
-                         for (x0, y0, z0), (x1, y1, z1) in rigid.tolist()]
-            slab_yz = (qz >= h_lo) & (qz <= h) & (ay < half_w)
-            for k, off in enumerate(offsets.tolist()):
-                qx = qn[:, 0] + off
-                inside = torch.zeros(qx.shape, dtype=torch.bool)
-                for (x0, x1), yz in boxes_yz:
-                    inside |= yz & (qx >= x0) & (qx <= x1)
-                slab = slab_yz & (qx >= base) & (qx <= tip)
-                n_coll[s : s + chunk, k] = torch.bincount(g[inside], minlength=len(Rg)).numpy()
-                n_between[s : s + chunk, k] = torch.bincount(g[slab], minlength=len(Rg)).numpy()
+    offsets = np.asarray(backoffs_m, dtype=float).reshape(-1)
+    S, N = len(offsets), len(pts)
+    n_coll = np.zeros((len(P), S), dtype=np.int64)
+    n_between = np.zeros((len(P), S), dtype=np.int64)
+    if not len(P) or not N or not S:
+        return n_coll, n_between
+    half_w = np.asarray(W, dtype=float) / 2
+
+    # Exact x tests: bin i = #{thresholds <= x}; x >= t holds iff i > #{thresholds < t}.
+    yz_boxes = np.concatenate([left, rigid])  # (B, 2, 3): the y / z tests, one bit each
+    B = len(yz_boxes)
+    x_ranges = np.concatenate([yz_boxes[:, :, 0], [[base, tip]]])  # (B + 1, 2), the closing region last
+    lo_t = x_ranges[:, :1] - offsets  # (B + 1, S): in the box at offset k iff lo_t <= x < hi_t
+    hi_t = np.nextafter(x_ranges[:, 1:] - offsets, np.inf)
+    thresholds = np.unique(np.concatenate([lo_t.ravel(), hi_t.ravel()]))
+    n_bins = len(thresholds) + 1
+    bins = np.arange(n_bins)[:, None, None]
+    in_x = (bins > np.searchsorted(thresholds, lo_t)) & (bins <= np.searchsorted(thresholds, hi_t))  # (bin, B + 1, S)
+    patterns = (np.arange(2**B)[:, None] >> np.arange(B)) & 1  # (2^B, B)
+    coll_table = np.einsum("pb,ibs->pis", patterns, in_x[:, :B].astype(np.int64)) > 0  # in any box of the pattern
+    coll_table = coll_table.reshape(-1, S).astype(np.int64)  # row pattern * n_bins + bin
+    between_table = np.concatenate([np.zeros((n_bins, S)), in_x[:, B]]).astype(np.int64)  # row slab * n_bins + bin
+
+    # Broad phase: two envelopes in the gripper frame over all offsets (|y| up to the widest
+    # opening's finger boxes), in coordinates centred on the grasps to keep float32 accurate.
+    every_offset = np.array([offsets.max(), 0.0, 0.0]), np.array([offsets.min(), 0.0, 0.0])
+    f_lo = np.minimum(left[:, 0].min(0), [base, 0.0, h_lo]) - every_offset[0]
+    f_hi = np.maximum(left[:, 1].max(0), [tip, 0.0, h]) - every_offset[1]
+    f_hi[1] = float(half_w.max()) + max(float(left[:, 1, 1].max()), 0.0)
+    f_lo[1] = -f_hi[1]
+    r_lo, r_hi = rigid[:, 0].min(0) - every_offset[0], rigid[:, 1].max(0) - every_offset[1]
+    origin = P.mean(axis=0)
+    reach = float(np.abs(P - origin).max()) + float(np.abs([f_lo, f_hi, r_lo, r_hi]).max())
+    margin = 1e-6 + 32 * float(np.finfo(np.float32).eps) * reach  # [m] >> float32 rounding near the hand
+    envelopes = ((f_lo - margin, f_hi + margin), (r_lo - margin, r_hi + margin))
+    pts_t = np.ascontiguousarray(pts.T, dtype=float)  # (3, N)
+    pts32_t = (pts_t - origin[:, None]).astype(np.float32)
+    chunk = max(1, min(len(P), max_pairs // N))
+    q_buf = np.empty(3 * chunk * N, dtype=np.float32)
+    near_buf, env_buf = np.empty(chunk * N, dtype=bool), np.empty(chunk * N, dtype=bool)
+    for s in range(0, len(P), chunk):
+        Rg, Pg, hw = R[s : s + chunk], P[s : s + chunk], half_w[s : s + chunk]
+        G = len(Rg)
+        axes = np.ascontiguousarray(Rg.transpose(2, 0, 1).reshape(3 * G, 3), dtype=np.float32)  # row (j, g): R[g, :, j]
+        q = np.einsum("ak,kn->an", axes, pts32_t, out=q_buf[: 3 * G * N].reshape(3 * G, N)).reshape(3, G, N)
+        tcp = np.einsum("gk,gkj->jg", Pg - origin, Rg)  # (3, G) the TCPs in these coordinates
+        near = near_buf[: G * N].reshape(G, N)
+        for (lo, hi), out in zip(envelopes, (near, env_buf[: G * N].reshape(G, N))):
+            lo = (tcp + lo[:, None]).astype(np.float32)[..., None]
+            hi = (tcp + hi[:, None]).astype(np.float32)[..., None]
+            np.greater_equal(q[0], lo[0], out=out)
+            out &= q[0] <= hi[0]
+            for j in (1, 2):
+                out &= q[j] >= lo[j]
+                out &= q[j] <= hi[j]
+            if out is not near:
+                near |= out
+        pair = np.flatnonzero(near)  # grasp by grasp: g * N + n
+        if not len(pair):
+            continue
+        per_grasp = np.diff(np.searchsorted(pair, np.arange(G + 1) * N))
+        g = np.repeat(np.arange(G), per_grasp)
+
+        # Exact phase on the pairs kept.
+        d = np.take(pts_t, pair - g * N, axis=1) - np.repeat(Pg.T, per_grasp, axis=1)  # (3, M)
+        Rm = np.repeat(Rg.reshape(G, 9).T, per_grasp, axis=1)  # (9, M): row 3 k + j = R[g, k, j]
+        qx, qy, qz = (d[0] * Rm[j] + d[1] * Rm[3 + j] + d[2] * Rm[6 + j] for j in range(3))
+        ay, hwm = np.abs(qy), np.repeat(hw, per_grasp)
+        pattern = np.zeros(len(pair), dtype=np.uint8)
+        for b, ((_, y0, z0), (_, y1, z1)) in enumerate(yz_boxes.tolist()):
+            yz = (ay >= hwm + y0) & (ay <= hwm + y1) if b < len(left) else (qy >= y0) & (qy <= y1)
+            yz &= qz >= z0
+            yz &= qz <= z1
+            pattern |= yz.view(np.uint8) << b
+        slab = (qz >= h_lo) & (qz <= h) & (ay < hwm)
+        x_bin = np.searchsorted(thresholds, qx, side="right")
+        key = g * len(coll_table) + pattern.astype(np.intp) * n_bins + x_bin
+        hist = np.bincount(key, minlength=G * len(coll_table))
+        n_coll[s : s + G] = hist.reshape(G, -1) @ coll_table
+        hist = np.bincount(g * len(between_table) + slab * n_bins + x_bin, minlength=G * len(between_table))
+        n_between[s : s + G] = hist.reshape(G, -1) @ between_table
     return n_coll, n_between
 
 
