@@ -123,12 +123,11 @@ def segment_instances(
         return labels
 
     # 3. support plane, foreground = clearly above it
-    coords = [world[i].reshape(-1).take(at) for i in range(3)]  # 3 x (N,)
-    plane = fit_support_plane(np.stack(coords, axis=1), config)
+    pts_inside = np.stack([world[i].reshape(-1).take(at) for i in range(3)], axis=1)  # (N, 3)
+    plane = fit_support_plane(pts_inside, config)
     if plane is None:
         return labels
-    n = plane.normal
-    height = coords[0] * n[0] + coords[1] * n[1] + coords[2] * n[2] + plane.offset  # (N,) [m]
+    height = plane.height(pts_inside)  # (N,) [m]
     above = height > config.min_height_above_plane_m
     if not above.any():
         return labels
