@@ -41,6 +41,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from zerograsp_env.camera import depth_to_points_organised
+
 from .instance_clustering import cluster_instances, fill_dropouts
 from .segmentation_config import REFERENCE_PIXELS, DepthSegmentationConfig, workspace_from_layout  # noqa: F401
 from .support_plane import PlaneFit, fit_support_plane
@@ -111,19 +113,19 @@ def segment_instances(
 
     # 1. unproject every pixel to the world (invalid ones get z = 0 and are masked out below)
     z = np.where(valid, depth, 0.0)
-    world = _world_planes(z, K, T)  # (3, H, W)
+    world = depth_to_points_organised(z, K, T)  # (H, W, 3), contiguous coordinate planes
 
     # 2. workspace crop
     lo, hi = np.asarray(config.workspace_min_m), np.asarray(config.workspace_max_m)
     inside = valid.copy()
     for i in range(3):
-        inside &= (world[i] >= lo[i]) & (world[i] <= hi[i])
+        inside &= (world[..., i] >= lo[i]) & (world[..., i] <= hi[i])
     at = np.flatnonzero(inside)  # flat pixel indices of the workspace points, row-major
     if len(at) < 3:
         return labels
 
     # 3. support plane, foreground = clearly above it
-    pts_inside = np.stack([world[i].reshape(-1).take(at) for i in range(3)], axis=1)  # (N, 3)
+    pts_inside = np.stack([world[..., i].reshape(-1).take(at) for i in range(3)], axis=1)  # (N, 3)
     plane = fit_support_plane(pts_inside, config)
     if plane is None:
         return labels
@@ -148,33 +150,12 @@ def segment_instances(
     u0, u1 = max(0, cols_fg[0] - grow - 1), min(W, cols_fg[-1] + grow + 2)
     crop = (slice(v0, v1), slice(u0, u1))
     labels[crop] = cluster_instances(
-        world[:, v0:v1, u0:u1], z[crop], fg[crop], fringe[crop], None if rgb is None else rgb[crop], K, T[:3, 3],
+        np.moveaxis(world[crop], -1, 0), z[crop], fg[crop], fringe[crop], None if rgb is None else rgb[crop], K, T[:3, 3],
         radius, grow, (H, W), config,
     )
     if config.fill_dropouts:
         labels[crop] = fill_dropouts(labels[crop], valid[crop])
     return labels
-
-
-def _world_planes(z: np.ndarray, K: np.ndarray, cam_to_world: np.ndarray) -> np.ndarray:
-    """(3, H, W) world x, y, z [m] of every pixel of a (H, W) z-depth image [m].
-
-    The pinhole unprojection of :func:`zerograsp_env.camera.unproject_pixels` followed by the
-    rigid transform, written as ``t + z * d(u, v)`` with ``d`` the world direction of the
-    pixel's ray per unit depth (an outer sum of a row and a column term): three multiply-adds
-    a pixel, in coordinate planes. Equal to :func:`~zerograsp_env.camera.depth_to_points_organised`
-    up to rounding (a few 1e-16 m).
-    """
-    H, W = z.shape
-    R, t = cam_to_world[:3, :3], cam_to_world[:3, 3]
-    x_per_z = (np.arange(W, dtype=np.float64) - K[0, 2]) / K[0, 0]  # (W,) camera x / z
-    y_per_z = (np.arange(H, dtype=np.float64) - K[1, 2]) / K[1, 1]  # (H,) camera y / z
-    world = np.empty((3, H, W))
-    for i in range(3):
-        np.add((R[i, 0] * x_per_z)[None, :], (R[i, 1] * y_per_z + R[i, 2])[:, None], out=world[i])
-        world[i] *= z
-        world[i] += t[i]
-    return world
 
 
 def segment_observation(

@@ -359,13 +359,10 @@ def test_pairs_are_neighbour_lookups(dv, du):
     np.testing.assert_array_equal(_pairs(mask, dv, du), expected)
 
 
-def test_box_sum_dilate_and_world_planes_match_scipy_and_the_camera_model():
+def test_box_sum_and_dilate_match_scipy():
     from scipy import ndimage
 
     from policy.instance_clustering import _box_sum, _dilate
-    from policy.instance_segmentation import _world_planes
-    from zerograsp_env.camera import depth_to_points_organised
-
     rng = np.random.default_rng(2)
     x = rng.random((23, 31))
     for r in (1, 2):
@@ -377,9 +374,6 @@ def test_box_sum_dilate_and_world_planes_match_scipy_and_the_camera_model():
         np.testing.assert_array_equal(_dilate(mask, iterations, square=False), cross)
         np.testing.assert_array_equal(_dilate(mask, iterations, square=True),
                                       ndimage.binary_dilation(mask, np.ones((3, 3), bool), iterations=iterations))
-    depth, _ = render(SCENE)
-    np.testing.assert_allclose(np.moveaxis(_world_planes(depth.astype(np.float64), K, CAM), 0, -1),
-                               depth_to_points_organised(depth.astype(np.float64), K, CAM), rtol=0, atol=1e-12)
 
 
 def test_grow_labels_matches_a_sweep_over_all_edges():
