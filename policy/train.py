@@ -11,8 +11,8 @@ model config stored in the file, the step counter from its provenance, a fresh o
 learning rate warms up again over ``--warmup-steps``): training carries on across machines
 where only a weights file survives, not the checkpoint. ``--transfer-from FILE`` starts a new
 run of ``--config`` at step 0 with every tensor that matches the file's by octree level and
-shape copied (:func:`policy.weights.transfer_weights`; e.g. ``zerograsp-fast`` from
-``zerograsp``). Every loss term is logged to
+shape copied (:func:`policy.weights.transfer_weights`; e.g. ``zerograsp`` from
+``zerograsp-large``). Every loss term is logged to
 ``OUT/log.jsonl``; validation on the val split (loss terms and reconstruction CD / F1@1cm / NC) every ``--val-every`` steps; ``OUT/curves.png``
 plots both. At the end the weights go to ``OUT/model.safetensors`` (copy them to
 ``policy/weights/`` to ship them). Runs on a GPU unchanged when one is present.

@@ -103,7 +103,7 @@ def transfer_weights(model: ZeroGraspNet, path: str | Path) -> dict:
 
     Every tensor of ``model`` whose :meth:`ZeroGraspNet.level_key` (its name with the octree
     level in place of the list index) and shape match a tensor of the file is copied; the others
-    keep their fresh initialisation. With ``zerograsp-fast`` from ``zerograsp`` this copies
+    keep their fresh initialisation. With ``zerograsp`` from ``zerograsp-large`` this copies
     levels 3 to 6 of the encoder and decoder, the transformer, the CVAE and the occlusion
     encoder, and leaves the new level-2 layers fresh.
 

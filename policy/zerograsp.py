@@ -415,10 +415,11 @@ def zerograsp() -> ZeroGraspPolicy:
     return _variant("zerograsp")
 
 
-def zerograsp_fast() -> ZeroGraspPolicy:
-    """ZeroGrasp on the ``zerograsp-fast`` network (latent level 2: about half the network's
-    time on a CPU), with the shipped ``zerograsp_fast.safetensors``; everything else as ``zerograsp``."""
-    return _variant("zerograsp-fast", "zerograsp_fast.safetensors")
+def zerograsp_large() -> ZeroGraspPolicy:
+    """ZeroGrasp on the ``zerograsp-large`` network (latent level 3: about twice the network's
+    time on a CPU; the default until 2026-12-24), with the shipped ``zerograsp_large.safetensors``;
+    everything else as ``zerograsp``."""
+    return _variant("zerograsp-large", "zerograsp_large.safetensors")
 
 
 def zerograsp_depth_masks() -> ZeroGraspPolicy:

@@ -5,6 +5,7 @@ format of ``policy.data.dataset.GraspSceneDataset`` items.
 """
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from scipy.spatial import cKDTree
 
 from policy.model import (
     CONFIGS,
+    ModelConfig,
     MultiObjectEncoder,
     ZeroGraspNet,
     build_batch,
@@ -119,7 +121,7 @@ def trained(scenes, cfg, batch):
 
 
 def test_presets_and_errors():
-    assert set(CONFIGS) == {"zerograsp", "octree-unet", "tiny", "zerograsp-image", "zerograsp-fast", "zerograsp-no-cvae",
+    assert set(CONFIGS) == {"zerograsp", "octree-unet", "tiny", "zerograsp-image", "zerograsp-large", "zerograsp-no-cvae",
                             "zerograsp-no-multi-object", "zerograsp-no-occlusion"}
     full = get_config("zerograsp")
     # each ablation differs from the full model in exactly its one switch
@@ -127,7 +129,7 @@ def test_presets_and_errors():
                               ("zerograsp-no-multi-object", "use_multi_object", False),
                               ("zerograsp-no-occlusion", "use_occlusion", False)):
         assert get_config(name) == dataclasses.replace(full, **{flag: value}), name
-    assert full.voxel_size_m() == pytest.approx(0.005) and full.voxel_size_m(full.latent_depth) == pytest.approx(0.04)
+    assert full.voxel_size_m() == pytest.approx(0.005) and full.voxel_size_m(full.latent_depth) == pytest.approx(0.08)
     with pytest.raises(ZeroGraspError, match="octree-unet"):
         get_config("zero-grasp")
     with pytest.raises(ZeroGraspError, match="Available fields"):
@@ -341,11 +343,25 @@ def test_parts_switch_off(batch, cfg, off):
     assert all(p.grad is not None for p in net.parameters())
 
 
+def test_shipped_weights_are_the_presets_they_are_named_after():
+    """The policy's default file holds the ``zerograsp`` preset (latent level 2) and
+    ``zerograsp_large.safetensors`` the ``zerograsp-large`` one: a preset edited without
+    retraining, or a file swapped without the preset, fails here."""
+    from policy.weights import DEFAULT_WEIGHTS, read_weights
+
+    for path, name in ((DEFAULT_WEIGHTS, "zerograsp"), (DEFAULT_WEIGHTS.with_name("zerograsp_large.safetensors"),
+                                                        "zerograsp-large")):
+        _, meta = read_weights(path)
+        stored = {k: tuple(v) if isinstance(v, list) else v for k, v in json.loads(meta["config"]).items()}
+        assert ModelConfig(**stored) == get_config(name), name
+    assert get_config("zerograsp").latent_depth == get_config("zerograsp-large").latent_depth - 1
+
+
 def test_octree_unet_preset_is_the_baseline(scenes):
     base, full = get_config("octree-unet"), get_config("zerograsp")
     assert not (base.use_cvae or base.use_multi_object or base.use_occlusion)
     net = ZeroGraspNet(base)
-    assert net.num_parameters() < ZeroGraspNet(full).num_parameters() < 3_000_000
+    assert net.num_parameters() < ZeroGraspNet(full).num_parameters() < 3_500_000
     batch = build_batch(scenes[1:], base)  # the full-size levels (5 mm voxels) run too
     loss, terms = zerograsp_loss(net(batch), batch, base)
     assert torch.isfinite(loss) and "kl" not in terms and f"occ_{base.depth}" in terms

@@ -19,11 +19,11 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("zerograsp_env", "zerograsp_env.evaluation", "policy", "policy.data", "policy.model")
 POLICIES = {
-    "oracle", "geometric", "zerograsp", "zerograsp-fast", "zerograsp-network-only", "zerograsp-depth-masks", "zerograsp-no-refine",
+    "oracle", "geometric", "zerograsp", "zerograsp-large", "zerograsp-network-only", "zerograsp-depth-masks", "zerograsp-no-refine",
     "zerograsp-no-collision", "zerograsp-depth-collision", "octree-unet", "vgn",
 }
 #: Files the env and the policies read from their own package at run time (not Python code).
-RUNTIME_DATA = ("policy/weights/zerograsp.safetensors", "policy/weights/zerograsp_fast.safetensors",
+RUNTIME_DATA = ("policy/weights/zerograsp.safetensors", "policy/weights/zerograsp_large.safetensors",
                 "policy/weights/octree_unet.safetensors")
 
 

@@ -17,7 +17,7 @@ from zerograsp_env.policies import (
 )
 
 BUILTIN = {
-    "oracle", "geometric", "zerograsp", "zerograsp-fast", "zerograsp-depth-masks", "zerograsp-no-refine",
+    "oracle", "geometric", "zerograsp", "zerograsp-large", "zerograsp-depth-masks", "zerograsp-no-refine",
     "zerograsp-no-collision", "zerograsp-depth-collision", "octree-unet",
 }
 

@@ -234,7 +234,7 @@ def test_errors_and_depth_masks(stub_policy):
     assert len(np.unique(pred.masks[pred.masks > 0])) == 2  # the two boxes, found from depth alone
 
 
-@pytest.mark.parametrize("name", ["zerograsp", "zerograsp-fast", "octree-unet"])
+@pytest.mark.parametrize("name", ["zerograsp", "zerograsp-large", "octree-unet"])
 def test_shipped_weights_drive_the_policy_in_the_env(name):
     """The registered policies load the weights in policy/weights/ and reconstruct what they see."""
     import gymnasium as gym

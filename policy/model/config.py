@@ -4,18 +4,20 @@ The authors' configuration (scene cube 1.28 m, finest level 9, channels up to 51
 the presets here are sized for 2 CPU cores (see ``../shared/REFERENCE.md``):
 
 * ``zerograsp``: the full model (CVAE + multi-object transformer + 3D occlusion fields),
-  object-centric 0.32 m cube, finest level 6 (5 mm voxels), latent level 3 (40 mm nodes).
+  object-centric 0.32 m cube, finest level 6 (5 mm voxels), latent level 2 (80 mm nodes, 64
+  per object). The transformer, the CVAE and the occlusion fields (10 mm blocks) work on the
+  latent nodes; levels 3 to 6 are as wide as ``zerograsp-large``'s. About half the network
+  time of ``zerograsp-large`` on a CPU (#15); the shipped weights started from
+  ``zerograsp-large``'s level by level (``zerograsp-train --transfer-from``).
+* ``zerograsp-large``: the same with latent level 3 (40 mm nodes, 512 per object), the
+  default until 2026-12-24 (the field defaults of :class:`ModelConfig`).
 * ``octree-unet``: the same octree U-Net with every ZeroGrasp part switched off (the
-  baseline of the paper's real-robot comparison).
+  baseline of the paper's real-robot comparison). The shipped ``octree_unet.safetensors``
+  was trained on ``zerograsp-large``'s levels; its file stores that configuration.
 * ``zerograsp-image``: ``zerograsp`` plus the image encoder (a small CNN trained end to end,
   its features unprojected into the input octree, :mod:`policy.model.image_encoder`).
 * ``zerograsp-no-cvae`` / ``zerograsp-no-multi-object`` / ``zerograsp-no-occlusion``: the
   paper's network ablations, ``zerograsp`` with one part switched off.
-* ``zerograsp-fast``: ``zerograsp`` with its latent level one coarser (level 2, 80 mm nodes:
-  64 latent nodes per object instead of 512) and levels 3 to 6 as wide as ``zerograsp``'s. The
-  transformer, the CVAE and the occlusion fields (10 mm blocks) work on the coarser nodes, which
-  cuts the network's latent-level cost, most of its time on a CPU (#15). It can start from
-  ``zerograsp``'s weights level by level (``zerograsp-train --transfer-from``).
 * ``tiny``: every part on, much smaller (finest level 5, latent level 2): unit tests.
 
 A checkpoint stores ``dataclasses.asdict(config)``; ``ModelConfig(**d)`` rebuilds it.
@@ -177,14 +179,15 @@ class ModelConfig:
         return self.cube_size_m / 2 ** (self.depth if depth is None else depth)
 
 
-_ZEROGRASP = ModelConfig()
+_LARGE = ModelConfig()
+_ZEROGRASP = dataclasses.replace(_LARGE, latent_depth=2, channels=(96, 96, 64, 32, 24),
+                                 target_channels=(32, 32, 16, 8, 8), rope_min_wavelength_m=0.08)
 
 CONFIGS: dict[str, ModelConfig] = {
     "zerograsp": _ZEROGRASP,
+    "zerograsp-large": _LARGE,
     "octree-unet": dataclasses.replace(_ZEROGRASP, use_cvae=False, use_multi_object=False, use_occlusion=False),
     "zerograsp-image": dataclasses.replace(_ZEROGRASP, use_image=True),
-    "zerograsp-fast": dataclasses.replace(_ZEROGRASP, latent_depth=2, channels=(96, 96, 64, 32, 24),
-                                          target_channels=(32, 32, 16, 8, 8), rope_min_wavelength_m=0.08),
     "zerograsp-no-cvae": dataclasses.replace(_ZEROGRASP, use_cvae=False),
     "zerograsp-no-multi-object": dataclasses.replace(_ZEROGRASP, use_multi_object=False),
     "zerograsp-no-occlusion": dataclasses.replace(_ZEROGRASP, use_occlusion=False),

@@ -9,7 +9,7 @@ Prints: render frames/s (RGB, depth, segmentation at 640x480), physics steps/s o
 scene (robot holding still), wall time per grasp attempt (oracle grasps, full pick sequence),
 time per IK solve and per trajectory (joint motion and 10 cm Cartesian line), the network's
 inference time on one scene and the time of one whole ``zerograsp`` decision (with the env's
-masks and with masks from depth, and of ``zerograsp-fast`` with the env's masks) with its stages.
+masks and with masks from depth, and of ``zerograsp-large`` with the env's masks) with its stages.
 Policies are found through the registry.
 
 Soak (``zerograsp-benchmark --soak 200``): instead of the figures, ``--soak`` episodes of each env
@@ -260,12 +260,12 @@ def _policy_time(obs: dict, repeats: int) -> dict:
     """Median wall time of one full ``zerograsp`` policy decision (masks, network with shape
     samples, decoding, refinement, collision checks, NMS, IK), with the env's masks
     (``zerograsp``) and with masks from depth (``zerograsp-depth-masks``), the same with the
-    faster network (``zerograsp-fast``, env masks), and the per-stage medians of ``zerograsp``."""
+    larger network (``zerograsp-large``, env masks), and the per-stage medians of ``zerograsp``."""
     from zerograsp_env.policies import make_policy
 
     out = {}
     for key, name in (("policy_zerograsp_s", "zerograsp"), ("policy_zerograsp_depth_masks_s", "zerograsp-depth-masks"),
-                      ("policy_zerograsp_fast_s", "zerograsp-fast")):
+                      ("policy_zerograsp_large_s", "zerograsp-large")):
         out[key], stages = decision_time(make_policy(name), obs, repeats)
         if name == "zerograsp":
             out["policy_zerograsp_stages_s"] = stages
@@ -286,7 +286,7 @@ LABELS = {
     "network_inference_s": "ZeroGrasp network, one scene [s]",
     "policy_zerograsp_s": "zerograsp policy, one decision (sim masks) [s]",
     "policy_zerograsp_depth_masks_s": "zerograsp policy, one decision (depth masks) [s]",
-    "policy_zerograsp_fast_s": "zerograsp-fast policy, one decision (sim masks) [s]",
+    "policy_zerograsp_large_s": "zerograsp-large policy, one decision (sim masks) [s]",
     "cpu_matmul_gflops": "reference: float32 1024x1024 matrix product [GFLOP/s]",
 }
 
