@@ -233,22 +233,24 @@ def test_the_loader_builds_the_octrees(tiny_dataset):
     assert build([{**items[0], "objects": []}]) is None
 
 
-def test_the_kept_training_point_continues_the_shipped_weights():
-    """assets/training/ holds the latest point of the training towards 15 000 steps: it loads as
-    the shipped preset, and its provenance says it was warm-started from the shipped file."""
+def test_the_kept_training_point_continues_the_shipped_large_weights():
+    """assets/training/ holds the latest point of the latent-level-3 network's training towards
+    15 000 steps: it loads as the shipped ``zerograsp_large.safetensors``' preset, and its
+    provenance says it was warm-started from that file."""
     from pathlib import Path
 
     from safetensors import safe_open
 
     from policy.weights import DEFAULT_WEIGHTS
 
+    large = DEFAULT_WEIGHTS.with_name("zerograsp_large.safetensors")
     kept = sorted((Path(__file__).resolve().parents[1] / "assets" / "training").glob("zerograsp_step*.safetensors"))
     assert kept, "no training point under assets/training/"
     model = load_model(kept[-1])
-    assert model.config == load_model(DEFAULT_WEIGHTS).config
+    assert model.config == load_model(large).config == get_config("zerograsp-large")
     with safe_open(str(kept[-1]), "pt") as f:
         prov = json.loads(f.metadata()["provenance"])
-    with safe_open(str(DEFAULT_WEIGHTS), "pt") as f:
+    with safe_open(str(large), "pt") as f:
         shipped = json.loads(f.metadata()["provenance"])
     assert prov["warm_from_step"] >= shipped["steps"] and prov["steps"] > prov["warm_from_step"]
     assert kept[-1].stem == f"zerograsp_step{prov['steps']}"
