@@ -272,6 +272,28 @@ def test_merged_neighbours_equal_ocnn(scenes, cfg):
                 assert got.neighs[d].dtype == ref.neighs[d].dtype and torch.equal(got.neighs[d], ref.neighs[d])
 
 
+def test_grown_octree_neighbours_equal_ocnn(scenes, cfg):
+    """The decoder's grown levels (a random split of every level, as the occupancy logits do)
+    get the neighbours ocnn's ``octree_grow`` would construct, dtype included."""
+    import copy
+
+    from policy.model.octree_input import _merge, build_input_octree, grow_octree, object_center_m
+
+    octs = [build_input_octree(o["partial_points"], o["partial_colors"], object_center_m(o["partial_points"]), cfg)
+            for scene in scenes for o in scene["objects"]]
+    gen = torch.Generator().manual_seed(0)
+    got = _merge(octs)
+    ref = copy.deepcopy(got)
+    for d in range(cfg.latent_depth, cfg.depth):
+        split = (torch.rand(int(got.nnum[d]), generator=gen) < 0.6).int()
+        for o in (got, ref):
+            o.octree_split(split, d)
+        grow_octree(got, d + 1)
+        ref.octree_grow(d + 1)
+        assert got.neighs[d + 1].dtype == ref.neighs[d + 1].dtype and torch.equal(got.neighs[d + 1], ref.neighs[d + 1])
+        assert int((got.neighs[d + 1] >= 0).sum()) > int(got.nnum[d + 1])  # nodes do have neighbours
+
+
 def test_closed_form_smallest_eigenvectors_match_lapack():
     """Random covariances, flat (plane-like) ones, a repeated smallest eigenvalue, an isotropic
     and an all-zero matrix: the closed form agrees with eigh up to sign wherever the

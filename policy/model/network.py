@@ -49,6 +49,7 @@ from .octree_input import (
     INPUT_FEATURE,
     OctreeBatch,
     build_batch,
+    grow_octree,
     node_centers_m,
 )
 
@@ -131,7 +132,7 @@ class OctreeDecoder(nn.Module):
             if update_octree:
                 octree_out.octree_split((logits[d] >= 0).int(), d)  # p >= 0.5
                 if d < self.depth:
-                    octree_out.octree_grow(d + 1)
+                    grow_octree(octree_out, d + 1)
         return {"logits": logits, "attributes": self.attributes(x), "octree_out": octree_out}
 
 

@@ -55,6 +55,7 @@ __all__ = [
     "build_input_octree",
     "build_target_octree",
     "estimate_normals",
+    "grow_octree",
     "node_centers_m",
     "object_center_m",
     "smallest_eigenvectors",
@@ -365,6 +366,16 @@ def _neighbours_by_parent(octree: Octree, depth: int) -> None:
     neigh = first[:, octree.lut_parent.numpy()] + octree.lut_child.numpy()  # (N, 8, 27); < 0: none
     np.maximum(neigh, -1, out=neigh)
     octree.neighs[depth] = torch.from_numpy(neigh.reshape(-1, 27))
+
+
+def grow_octree(octree: Octree, depth: int) -> None:
+    """``octree.octree_grow(depth)`` with the new level's neighbours from
+    :func:`_neighbours_by_parent` on a CPU (the same indices as ocnn's ``construct_neigh``)."""
+    by_parent = (torch.device(octree.device).type == "cpu" and depth > octree.full_depth
+                 and octree.neighs[depth - 1] is not None)
+    octree.octree_grow(depth, update_neigh=not by_parent)
+    if by_parent:
+        _neighbours_by_parent(octree, depth)
 
 
 def _merge(octrees: list[Octree]) -> Octree:
