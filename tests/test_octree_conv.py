@@ -9,7 +9,7 @@ import torch
 from ocnn.octree import Octree, Points
 
 from policy.model import ZeroGraspNet, get_config
-from policy.model.octree_conv import GatherOctreeConv, use_gather_convs
+from policy.model.octree_conv import GatherOctreeConv, GatherOctreeDeconv, use_gather_convs
 
 
 def random_octree(seed: int, depth: int = 5, full_depth: int = 2) -> Octree:
@@ -54,14 +54,41 @@ def test_gather_matches_ocnn_forward_and_backward(kernel_size, stride, nempty):
         torch.testing.assert_close(g_fast, g_ref, rtol=1e-10, atol=1e-10)
 
 
-def test_the_network_uses_the_gather_path_for_its_convolutions_only():
+@pytest.mark.parametrize("kernel_size, nempty", [([2], False), ([2], True), ([3], False)])
+def test_deconv_copy_matches_ocnn_forward_and_backward(kernel_size, nempty):
+    """Kernel 2, stride 2 (the decoder's upsampling) by index_copy; other kernels fall back."""
+    octree = random_octree(1)
+    depth = octree.depth - 1
+    torch.manual_seed(1)
+    ref = ocnn.nn.OctreeDeconv(6, 4, kernel_size, 2, nempty=nempty, use_bias=True)
+    torch.nn.init.normal_(ref.bias)
+    fast = copy.deepcopy(ref)
+    fast.__class__ = GatherOctreeDeconv
+    n = octree.nnum_nempty[depth] if nempty else octree.nnum[depth]
+    data = torch.randn(int(n), 6, dtype=torch.float64)
+    outs, grads = [], []
+    for conv in (ref, fast):
+        conv.double()
+        x = data.clone().requires_grad_(True)
+        y = conv(x, octree, depth)
+        (y * torch.linspace(-1, 1, y.numel(), dtype=y.dtype).view_as(y)).sum().backward()
+        outs.append(y.detach())
+        grads.append((x.grad, conv.weights.grad, conv.bias.grad))
+        conv.zero_grad()
+    assert outs[0].shape == outs[1].shape and outs[0].shape[0] == (octree.nnum_nempty if nempty else octree.nnum)[depth + 1]
+    torch.testing.assert_close(outs[1], outs[0], rtol=1e-12, atol=1e-12)
+    for g_fast, g_ref in zip(grads[1], grads[0]):
+        torch.testing.assert_close(g_fast, g_ref, rtol=1e-10, atol=1e-10)
+
+
+def test_the_network_uses_the_gather_paths():
     net = ZeroGraspNet(get_config("octree-unet"))
     kinds = {type(m) for m in net.modules()}
     assert GatherOctreeConv in kinds and ocnn.nn.OctreeConv not in kinds
-    assert ocnn.nn.OctreeDeconv in kinds  # the deconvolutions keep ocnn's own path
+    assert GatherOctreeDeconv in kinds and ocnn.nn.OctreeDeconv not in kinds
     plain = copy.deepcopy(net)
     for m in plain.modules():
-        if type(m) is GatherOctreeConv:
-            m.__class__ = ocnn.nn.OctreeConv
-    assert use_gather_convs(plain) == sum(type(m) is GatherOctreeConv for m in net.modules())
+        if type(m) in (GatherOctreeConv, GatherOctreeDeconv):
+            m.__class__ = m.__class__.__mro__[1]  # the ocnn class
+    assert use_gather_convs(plain) == sum(type(m) in (GatherOctreeConv, GatherOctreeDeconv) for m in net.modules())
     assert list(plain.state_dict()) == list(net.state_dict())

@@ -8,8 +8,13 @@ every missing neighbour (-1) at it and gathers the whole column matrix with one 
 operation, then multiplies as ocnn does. The column matrix holds the same numbers, so the
 output is the same; autograd differentiates the gather and the product (training works too).
 
-:func:`use_gather_convs` switches every plain :class:`ocnn.nn.OctreeConv` of a module to it
-(the deconvolutions keep ocnn's own path); the state dict does not change.
+ocnn's deconvolution runs the same column product and adds every column row into the output
+with ``scatter_add`` through boolean masks. For the decoder's upsampling (kernel 2, stride 2)
+each output node is the child of exactly one input node, so :class:`GatherOctreeDeconv` copies
+the rows into place with one ``index_copy`` (adding into zeros changes no value).
+
+:func:`use_gather_convs` switches every plain :class:`ocnn.nn.OctreeConv` and
+:class:`ocnn.nn.OctreeDeconv` of a module to these; the state dict does not change.
 """
 
 from __future__ import annotations
@@ -18,7 +23,9 @@ import ocnn
 import torch
 from ocnn.octree import Octree
 
-__all__ = ["GatherOctreeConv", "use_gather_convs"]
+from ocnn.nn import octree_depad
+
+__all__ = ["GatherOctreeConv", "GatherOctreeDeconv", "use_gather_convs"]
 
 
 class GatherOctreeConv(ocnn.nn.OctreeConv):
@@ -36,12 +43,39 @@ class GatherOctreeConv(ocnn.nn.OctreeConv):
         return out
 
 
+class GatherOctreeDeconv(ocnn.nn.OctreeDeconv):
+    """:class:`ocnn.nn.OctreeDeconv` whose kernel-2, stride-2 case copies the column rows to the
+    children instead of scatter-adding them (other kernels and strides: ocnn's path)."""
+
+    def forward(self, data: torch.Tensor, octree: Octree, depth: int) -> torch.Tensor:
+        """(nnum[depth] or nnum_nempty[depth], C_in) -> (rows of level depth + 1, C_out), as ocnn's."""
+        if self.stride != 2 or self.kernel != "222":
+            return super().forward(data, octree, depth)
+        if not self.nempty:
+            data = octree_depad(data, octree, depth)
+        neigh = octree.get_neigh(depth + 1, self.kernel, self.stride, self.nempty)  # (N, 8): the children
+        out_h = int((octree.nnum_nempty if self.nempty else octree.nnum)[depth + 1])
+        col = torch.mm(data, self.weights.to(data.dtype).flatten(0, 1).t())  # (N, 8 * C_out)
+        idx, rows = neigh.flatten(), col.view(-1, self.out_channels)
+        if bool((idx < 0).any()):  # with nempty: the empty children have no output row
+            keep = idx >= 0
+            idx, rows = idx[keep], rows[keep]
+        out = col.new_zeros(out_h, self.out_channels).index_copy(0, idx, rows)
+        if self.use_bias:
+            out = out + self.bias
+        return out
+
+
 def use_gather_convs(module: torch.nn.Module) -> int:
-    """Switch every plain :class:`ocnn.nn.OctreeConv` below ``module`` (not its subclasses,
-    such as the deconvolution) to :class:`GatherOctreeConv`, in place. Returns how many."""
+    """Switch every plain :class:`ocnn.nn.OctreeConv` below ``module`` to
+    :class:`GatherOctreeConv` and every plain :class:`ocnn.nn.OctreeDeconv` to
+    :class:`GatherOctreeDeconv`, in place. Returns how many modules were switched."""
     n = 0
     for m in module.modules():
         if type(m) is ocnn.nn.OctreeConv:
             m.__class__ = GatherOctreeConv
+            n += 1
+        elif type(m) is ocnn.nn.OctreeDeconv:
+            m.__class__ = GatherOctreeDeconv
             n += 1
     return n
