@@ -28,17 +28,14 @@ def random_octree(seed: int, depth: int = 5, full_depth: int = 2) -> Octree:
     return octree
 
 
-@pytest.mark.parametrize("kernel_size, stride, nempty", [([3], 1, False), ([3], 1, True), ([2], 2, False), ([3, 1, 1], 1, False)])
-def test_gather_matches_ocnn_forward_and_backward(kernel_size, stride, nempty):
-    octree = random_octree(0)
-    depth = octree.depth
-    torch.manual_seed(0)
-    ref = ocnn.nn.OctreeConv(5, 7, kernel_size, stride, nempty=nempty, use_bias=True)
+def _assert_same_as_ocnn(ref, fast_class, octree: Octree, depth: int) -> torch.Tensor:
+    """``ref`` and a copy switched to ``fast_class`` give the same output and (input, weight,
+    bias) gradients on the same float64 data at ``depth``; returns the output."""
     torch.nn.init.normal_(ref.bias)
     fast = copy.deepcopy(ref)
-    fast.__class__ = GatherOctreeConv
-    n = octree.nnum_nempty[depth] if nempty else octree.nnum[depth]
-    data = torch.randn(int(n), 5, dtype=torch.float64)
+    fast.__class__ = fast_class
+    n = octree.nnum_nempty[depth] if ref.nempty else octree.nnum[depth]
+    data = torch.randn(int(n), ref.in_channels, dtype=torch.float64)
     outs, grads = [], []
     for conv in (ref, fast):
         conv.double()
@@ -52,6 +49,15 @@ def test_gather_matches_ocnn_forward_and_backward(kernel_size, stride, nempty):
     torch.testing.assert_close(outs[1], outs[0], rtol=1e-12, atol=1e-12)
     for g_fast, g_ref in zip(grads[1], grads[0]):
         torch.testing.assert_close(g_fast, g_ref, rtol=1e-10, atol=1e-10)
+    return outs[1]
+
+
+@pytest.mark.parametrize("kernel_size, stride, nempty", [([3], 1, False), ([3], 1, True), ([2], 2, False), ([3, 1, 1], 1, False)])
+def test_gather_matches_ocnn_forward_and_backward(kernel_size, stride, nempty):
+    octree = random_octree(0)
+    torch.manual_seed(0)
+    ref = ocnn.nn.OctreeConv(5, 7, kernel_size, stride, nempty=nempty, use_bias=True)
+    _assert_same_as_ocnn(ref, GatherOctreeConv, octree, octree.depth)
 
 
 @pytest.mark.parametrize("kernel_size, nempty", [([2], False), ([2], True), ([3], False)])
@@ -61,24 +67,8 @@ def test_deconv_copy_matches_ocnn_forward_and_backward(kernel_size, nempty):
     depth = octree.depth - 1
     torch.manual_seed(1)
     ref = ocnn.nn.OctreeDeconv(6, 4, kernel_size, 2, nempty=nempty, use_bias=True)
-    torch.nn.init.normal_(ref.bias)
-    fast = copy.deepcopy(ref)
-    fast.__class__ = GatherOctreeDeconv
-    n = octree.nnum_nempty[depth] if nempty else octree.nnum[depth]
-    data = torch.randn(int(n), 6, dtype=torch.float64)
-    outs, grads = [], []
-    for conv in (ref, fast):
-        conv.double()
-        x = data.clone().requires_grad_(True)
-        y = conv(x, octree, depth)
-        (y * torch.linspace(-1, 1, y.numel(), dtype=y.dtype).view_as(y)).sum().backward()
-        outs.append(y.detach())
-        grads.append((x.grad, conv.weights.grad, conv.bias.grad))
-        conv.zero_grad()
-    assert outs[0].shape == outs[1].shape and outs[0].shape[0] == (octree.nnum_nempty if nempty else octree.nnum)[depth + 1]
-    torch.testing.assert_close(outs[1], outs[0], rtol=1e-12, atol=1e-12)
-    for g_fast, g_ref in zip(grads[1], grads[0]):
-        torch.testing.assert_close(g_fast, g_ref, rtol=1e-10, atol=1e-10)
+    out = _assert_same_as_ocnn(ref, GatherOctreeDeconv, octree, depth)
+    assert out.shape[0] == (octree.nnum_nempty if nempty else octree.nnum)[depth + 1]
 
 
 def test_the_network_uses_the_gather_paths():
