@@ -5,7 +5,6 @@ format of ``policy.data.dataset.GraspSceneDataset`` items.
 """
 
 import dataclasses
-import json
 
 import numpy as np
 import pytest
@@ -14,7 +13,6 @@ from scipy.spatial import cKDTree
 
 from policy.model import (
     CONFIGS,
-    ModelConfig,
     MultiObjectEncoder,
     ZeroGraspNet,
     build_batch,
@@ -369,13 +367,11 @@ def test_shipped_weights_are_the_presets_they_are_named_after():
     """The policy's default file holds the ``zerograsp`` preset (latent level 2) and
     ``zerograsp_large.safetensors`` the ``zerograsp-large`` one: a preset edited without
     retraining, or a file swapped without the preset, fails here."""
-    from policy.weights import DEFAULT_WEIGHTS, read_weights
+    from policy.weights import DEFAULT_WEIGHTS, load_model
 
     for path, name in ((DEFAULT_WEIGHTS, "zerograsp"), (DEFAULT_WEIGHTS.with_name("zerograsp_large.safetensors"),
                                                         "zerograsp-large")):
-        _, meta = read_weights(path)
-        stored = {k: tuple(v) if isinstance(v, list) else v for k, v in json.loads(meta["config"]).items()}
-        assert ModelConfig(**stored) == get_config(name), name
+        assert load_model(path).config == get_config(name), name
     assert get_config("zerograsp").latent_depth == get_config("zerograsp-large").latent_depth - 1
 
 

@@ -368,25 +368,27 @@ def _neighbours_by_parent(octree: Octree, depth: int) -> None:
     octree.neighs[depth] = torch.from_numpy(neigh.reshape(-1, 27))
 
 
-def grow_octree(octree: Octree, depth: int) -> None:
-    """``octree.octree_grow(depth)`` with the new level's neighbours from
-    :func:`_neighbours_by_parent` on a CPU (the same indices as ocnn's ``construct_neigh``)."""
-    by_parent = (torch.device(octree.device).type == "cpu" and depth > octree.full_depth
-                 and octree.neighs[depth - 1] is not None)
-    octree.octree_grow(depth, update_neigh=not by_parent)
-    if by_parent:
+def _construct_neigh(octree: Octree, depth: int) -> None:
+    """``octree.construct_neigh(depth)``, by :func:`_neighbours_by_parent` where ocnn would
+    derive a sparse level from its parent on a CPU (the same indices)."""
+    if depth <= octree.full_depth or octree.neighs[depth - 1] is None or torch.device(octree.device).type != "cpu":
+        octree.construct_neigh(depth)
+    else:
         _neighbours_by_parent(octree, depth)
+
+
+def grow_octree(octree: Octree, depth: int) -> None:
+    """``octree.octree_grow(depth)`` with the new level's neighbours from :func:`_construct_neigh`."""
+    octree.octree_grow(depth, update_neigh=False)
+    _construct_neigh(octree, depth)
 
 
 def _merge(octrees: list[Octree]) -> Octree:
     """One batch of ``octrees`` with the 3 x 3 x 3 neighbours of every level (as
-    ``Octree.construct_all_neigh``; the sparse levels by :func:`_neighbours_by_parent`)."""
+    ``Octree.construct_all_neigh``, by :func:`_construct_neigh`)."""
     octree = ocnn.octree.merge_octrees(octrees)
     for d in range(max(1, octree.start_depth), octree.depth + 1):
-        if d <= octree.full_depth or octree.neighs[d - 1] is None or torch.device(octree.device).type != "cpu":
-            octree.construct_neigh(d)
-        else:
-            _neighbours_by_parent(octree, d)
+        _construct_neigh(octree, d)
     return octree
 
 
