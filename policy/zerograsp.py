@@ -54,7 +54,7 @@ from pathlib import Path
 import numpy as np
 
 from zerograsp_env.allocator import keep_freed_memory
-from zerograsp_env.camera import depth_to_points_world, transform_points
+from zerograsp_env.camera import depth_to_points_organised, transform_points
 from zerograsp_env.errors import ZeroGraspError
 from zerograsp_env.executor import ExecutionConfig
 from zerograsp_env.grasp import Grasp
@@ -70,9 +70,33 @@ from .observation import scene_from_arrays
 from .perception import voxel_downsample
 from .zerograsp_config import COLLISION_MODES, MASK_SOURCES, ZeroGraspConfig
 
-__all__ = ["COLLISION_MODES", "MASK_SOURCES", "ZeroGraspConfig", "ZeroGraspPolicy", "ZeroGraspPrediction"]
+__all__ = ["COLLISION_MODES", "MASK_SOURCES", "ZeroGraspConfig", "ZeroGraspPolicy", "ZeroGraspPrediction", "observed_obstacle_points"]
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+
+
+def observed_obstacle_points(depth_m: np.ndarray, masks: np.ndarray, K: np.ndarray, cam_to_world: np.ndarray,
+                             min_height_m: float, stride: int = 1) -> np.ndarray:
+    """(P, 3) world points [m] of the measured pixels on an object mask or above ``min_height_m``.
+
+    Row-major pixel order, every ``stride``-th kept (the points of
+    :func:`~zerograsp_env.camera.depth_to_points_world` so filtered, to rounding). The fused
+    organised unprojection gives every pixel's world height for the test, and only the kept
+    points are gathered: several times faster than transforming every pixel.
+
+    Args:
+        depth_m: (H, W) z-depth [m], 0 = no measurement.
+        masks: (H, W) int instance labels (0 = background).
+        K: (3, 3) intrinsics.
+        cam_to_world: (4, 4) camera (OpenCV axes) to world transform.
+        min_height_m: Background pixels count above this world height [m].
+        stride: Keep every ``stride``-th point (>= 1).
+    """
+    if stride < 1:
+        raise ValueError(f"stride: expected >= 1, found {stride}")
+    world = depth_to_points_organised(depth_m, K, cam_to_world)  # (H, W, 3), each coordinate a contiguous plane
+    px = np.flatnonzero((depth_m > 0) & ((masks > 0) | (world[..., 2] > min_height_m)))[::stride]
+    return np.stack([world[..., i].reshape(-1)[px] for i in range(3)], 1)
 
 
 @dataclass
@@ -281,16 +305,16 @@ class ZeroGraspPolicy:
         timings["refine_s"] = time.perf_counter() - t2
 
         # ---- collision, stability over shape samples, repeat penalty, NMS: on demand, best first
-        observed = depth_to_points_world(depth, K, T)  # row-major order of depth > 0
-        obj_or_high = (seg[depth > 0] > 0) | (observed[:, 2] > cfg.table_height_m + 0.01)
-        observed = observed[obj_or_high]
+        # every observed_stride-th observed point joins the reconstruction; all of them alone
+        observed = observed_obstacle_points(depth, seg, K, T, cfg.table_height_m + 0.01,
+                                            1 if cfg.collision == "depth" else cfg.observed_stride)
         recon_points = [r["points_world_m"] for r in recons]
         if cfg.collision == "depth":
             obstacles = voxel_downsample(observed, cfg.depth_voxel_m)[0]
         else:
-            obstacles = np.concatenate([*recon_points, observed[:: cfg.observed_stride]])
+            obstacles = np.concatenate([*recon_points, observed])
         sample_obstacles = [] if cfg.collision != "reconstruction" or cfg.stability_weight <= 0 else [
-            np.concatenate([*[transform_points(p["points_m"], T) for p in s], observed[:: cfg.observed_stride]])
+            np.concatenate([*[transform_points(p["points_m"], T) for p in s], observed])
             for s in samples]
 
         def check_arrays(positions_m, rotations, widths_m, points_m: np.ndarray, backoffs_m=(0.0,)):

@@ -392,3 +392,24 @@ def test_a_decision_collision_checks_only_what_its_grasp_needs():
     np.testing.assert_allclose(actions_from_graspnet_array(rows)[0, :3], out.grasp.position_world_m, atol=1e-9)
     assert out.grasp.score == pytest.approx(rows[0, 0])
     assert len(out.candidates) <= len(rows)
+
+
+@pytest.mark.parametrize("stride", [1, 3])
+def test_observed_obstacles_are_the_object_and_raised_pixels_of_the_depth_map(stride):
+    from policy.zerograsp import observed_obstacle_points
+    from zerograsp_env.camera import depth_to_points_world
+
+    _, depth, labels = _render()
+    depth = depth.copy()
+    depth[5:9, 5:9] = 0.0  # no return
+    labels = labels.copy()
+    labels[labels == 2] = 0  # box B unlabelled: kept because it stands above the table
+    got = observed_obstacle_points(depth, labels, K, T_CAM, 0.01, stride)
+    every = depth_to_points_world(depth, K, T_CAM)  # (N, 3) row-major over depth > 0
+    keep = (labels[depth > 0] > 0) | (every[:, 2] > 0.01)
+    want = every[keep][::stride]
+    assert got.shape == want.shape and len(got) > 50
+    np.testing.assert_allclose(got, want, atol=1e-12)
+    assert not np.any(got[:, 2] < 0.01)  # the table (z = 0) and the unmeasured pixels are out
+    with pytest.raises(ValueError, match="stride"):
+        observed_obstacle_points(depth, labels, K, T_CAM, 0.01, 0)
