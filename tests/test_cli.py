@@ -327,3 +327,18 @@ def test_custom_policy_example_runs_in_zerograsp_evaluate(examples_on_path, tmp_
     summary = json.loads(js.read_text())
     assert summary["policy"] == "custom_policy:TopDownPolicy" and len(summary["objects"]) == 1
     assert summary["objects"][0]["attempts"] >= 1
+
+
+# ------------------------------------------------------- examples/empty_grasp_diagnosis.py
+def test_empty_grasp_diagnosis_finds_the_object_between_the_pads_of_every_success(examples_on_path):
+    from empty_grasp_diagnosis import diagnose, summary
+
+    rows = diagnose("oracle", "packed", None, seed=0, rounds=1)
+    sys.modules.pop("empty_grasp_diagnosis", None)
+    assert rows and all(set(r) >= {"success", "reason", "true_between", "most_between", "recon_between"} for r in rows)
+    ok = [r for r in rows if r["success"]]
+    assert ok, "the oracle should clear at least one object of a packed round"
+    # a held object lies between the pads: its true surface samples are in the closing region
+    assert all(r["true_between"] > 0 and r["most_between"] >= r["true_between"] for r in ok)
+    assert all(r["recon_between"] is None for r in rows)  # the oracle reports no reconstruction
+    assert "success" in summary(rows)

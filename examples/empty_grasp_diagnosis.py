@@ -1,0 +1,127 @@
+"""Why do grasps close empty? Ground truth between the pads of every executed clutter-removal grasp.
+
+For each grasp a policy executes in ``ZeroGraspClutterRemoval-v0`` (hand mode, GIGA's side view
+and "dex" depth noise), this counts the samples of each object's TRUE surface (the simulator's
+meshes at their poses, 4000 evenly spaced samples per object) that lie in the hand's closing
+region at the executed TCP (:func:`zerograsp_env.hand.check_grasps`, the boxes the policies
+check against). An empty grasp with no true sample of its object between the pads is a
+perception miss (the grasp was placed on a surface the policy believed in); one with many is a
+physical failure (the pads caught an edge, the object was pushed out). For policies that report
+their reconstructions (``zerograsp``) it also counts the policy's own reconstructed points of the
+target between the pads. Run::
+
+    python examples/empty_grasp_diagnosis.py --policy zerograsp --scene pile \\
+        --object-dir DIR/clutter-objects/pile/train --seed 9 --rounds 40 --json pile9.json
+
+The ground truth is read for analysis only (``privileged_objects``); the policy sees only the
+observation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import defaultdict
+
+import gymnasium as gym
+import numpy as np
+import trimesh
+
+import zerograsp_env  # noqa: F401  (registers the envs)
+from zerograsp_env.evaluation.clutter_removal import round_seed
+from zerograsp_env.grasp import Grasp
+from zerograsp_env.hand import check_grasps
+from zerograsp_env.policies import decide, is_privileged, make_policy
+
+#: True-surface samples per object.
+SURFACE_SAMPLES = 4000
+
+
+def _between(grasp: Grasp, points_world_m: np.ndarray) -> int:
+    """Points (N, 3) [m, world] in the closing region of ``grasp`` (no table test)."""
+    res = check_grasps(grasp.position_world_m[None], grasp.rotation_world[None], np.array([grasp.width_m]),
+                       points_world_m, table_height_m=None)
+    return int(res.points_between_fingers[0])
+
+
+def diagnose(policy_name: str, scene: str, object_dir: str | None, seed: int, rounds: int) -> list[dict]:
+    """One row per executed grasp: ``round``, ``object`` (the env's attribution), ``success``,
+    ``reason`` (failure reason or None), ``true_between`` (true samples of that object between the
+    pads), ``most_between`` / ``most_between_object`` (the object with the most), ``width_m``,
+    ``z_m`` (TCP height), ``score`` and, where the policy reports reconstructions,
+    ``recon_between`` (its reconstructed points of its target between the pads)."""
+    env = gym.make("ZeroGraspClutterRemoval-v0", scene=scene, object_dir=object_dir, robot="hand")
+    policy = make_policy(policy_name)
+    surfaces: dict[str, np.ndarray] = {}
+    rows: list[dict] = []
+    try:
+        for r in range(rounds):
+            rs = round_seed(seed, r)
+            obs, info = env.reset(seed=rs)
+            policy.reset(rs)
+            done = False
+            while not done:
+                truth = env.unwrapped.privileged_objects()
+                d = decide(policy, obs, truth if is_privileged(policy) else None)
+                grasp = None if d.error or not np.all(np.isfinite(d.action)) else Grasp.from_action(d.action)
+                counts = {}
+                for o in truth if grasp is not None else []:
+                    if o.name not in surfaces:
+                        mesh = trimesh.Trimesh(o.asset.vertices_m, o.asset.faces, process=False)
+                        surfaces[o.name] = trimesh.sample.sample_surface_even(mesh, SURFACE_SAMPLES, seed=0)[0]
+                    counts[o.name] = _between(grasp, trimesh.transform_points(surfaces[o.name], o.T_world_object))
+                recon = None
+                target = (d.output.debug or {}).get("target_label")
+                for rec in d.output.reconstructions or []:
+                    if grasp is not None and rec.get("label") == target:
+                        recon = _between(grasp, rec["points_world_m"])
+                obs, _, terminated, truncated, info = env.step(d.action)
+                done = terminated or truncated
+                a = info["attempt"]
+                if a is None or grasp is None:
+                    continue
+                most = max(counts, key=counts.get) if counts else None
+                rows.append({
+                    "round": r, "object": a["object"], "success": bool(a["success"]), "reason": a["failure_reason"],
+                    "true_between": counts.get(a["object"], 0), "most_between": counts.get(most, 0),
+                    "most_between_object": most, "width_m": float(grasp.width_m),
+                    "z_m": float(grasp.position_world_m[2]), "score": float(d.output.grasp.score),
+                    "recon_between": recon,
+                })
+    finally:
+        env.close()
+    return rows
+
+
+def summary(rows: list[dict]) -> str:
+    """Per outcome: how many grasps, how many had no / few true samples between the pads."""
+    by = defaultdict(list)
+    for row in rows:
+        by[row["reason"] or "success"].append(row)
+    lines = ["true surface samples of the object between the pads, fraction of the grasps with",
+             f"{'outcome':12s} {'grasps':>6s} {'none':>6s} {'<50':>6s} {'<200':>6s} {'median':>7s}"]
+    for outcome, group in sorted(by.items(), key=lambda kv: -len(kv[1])):
+        t = np.array([g["true_between"] for g in group])
+        lines.append(f"{outcome:12s} {len(group):6d} {np.mean(t == 0):6.2f} {np.mean(t < 50):6.2f} "
+                     f"{np.mean(t < 200):6.2f} {np.median(t):7.0f}")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--policy", default="zerograsp")
+    parser.add_argument("--scene", default="pile", choices=["pile", "packed"])
+    parser.add_argument("--object-dir", default=None, help="Object folder (default: the library's builtin set)")
+    parser.add_argument("--seed", type=int, default=9, help="Seed of the rounds (round_seed(seed, r))")
+    parser.add_argument("--rounds", type=int, default=10)
+    parser.add_argument("--json", default=None, help="Write the rows here")
+    args = parser.parse_args()
+    rows = diagnose(args.policy, args.scene, args.object_dir, args.seed, args.rounds)
+    print(summary(rows))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(rows, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
