@@ -37,7 +37,11 @@ class ZeroGraspConfig:
         stability_weight: ``w`` of the stability factor (a hand-made factor, 0 = off).
         max_points_per_object: Observed points per object fed to the network (subsampled).
         min_object_pixels: Smaller masks are ignored.
-        grasps_per_object: Decoded surface points per object, best score first.
+        grasps_per_object: Decoded surface points per object, best score first. More gives
+            grasps on more objects: on 20 val scenes 256 gave 70 of 81 objects a grasp after the
+            checks, against 45 with 64 (precision@1 0.59 against 0.41). The clutter-removal
+            development rounds were level (+0.5 / -1.0 GSR points), and each decision took 0.04 s
+            longer, so the default stays at 64.
         contact_quality: Multiply the score by the contacts' force-closure quality from the
             reconstructed normals and reject grasps below ``refinement.min_quality`` (a
             hand-made factor beyond the network; off in ``zerograsp-network-only``).
