@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from zerograsp_env.camera import depth_to_points_organised
+from zerograsp_env.camera import depth_to_points_organised, organised_points_at
 
 from .instance_clustering import cluster_instances, fill_dropouts
 from .segmentation_config import REFERENCE_PIXELS, DepthSegmentationConfig, workspace_from_layout  # noqa: F401
@@ -125,7 +125,7 @@ def segment_instances(
         return labels
 
     # 3. support plane, foreground = clearly above it
-    pts_inside = np.stack([world[..., i].reshape(-1).take(at) for i in range(3)], axis=1)  # (N, 3)
+    pts_inside = organised_points_at(world, at)  # (N, 3)
     plane = fit_support_plane(pts_inside, config)
     if plane is None:
         return labels

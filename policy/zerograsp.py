@@ -54,7 +54,7 @@ from pathlib import Path
 import numpy as np
 
 from zerograsp_env.allocator import keep_freed_memory
-from zerograsp_env.camera import depth_to_points_organised, transform_points
+from zerograsp_env.camera import depth_to_points_organised, organised_points_at, transform_points
 from zerograsp_env.errors import ZeroGraspError
 from zerograsp_env.executor import ExecutionConfig
 from zerograsp_env.grasp import Grasp
@@ -70,7 +70,10 @@ from .observation import scene_from_arrays
 from .perception import voxel_downsample
 from .zerograsp_config import COLLISION_MODES, MASK_SOURCES, ZeroGraspConfig
 
-__all__ = ["COLLISION_MODES", "MASK_SOURCES", "ZeroGraspConfig", "ZeroGraspPolicy", "ZeroGraspPrediction", "observed_obstacle_points"]
+__all__ = [
+    "COLLISION_MODES", "MASK_SOURCES", "ZeroGraspConfig", "ZeroGraspPolicy", "ZeroGraspPrediction",
+    "observed_obstacle_points",
+]
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
@@ -94,9 +97,9 @@ def observed_obstacle_points(depth_m: np.ndarray, masks: np.ndarray, K: np.ndarr
     """
     if stride < 1:
         raise ValueError(f"stride: expected >= 1, found {stride}")
-    world = depth_to_points_organised(depth_m, K, cam_to_world)  # (H, W, 3), each coordinate a contiguous plane
+    world = depth_to_points_organised(depth_m, K, cam_to_world)  # (H, W, 3)
     px = np.flatnonzero((depth_m > 0) & ((masks > 0) | (world[..., 2] > min_height_m)))[::stride]
-    return np.stack([world[..., i].reshape(-1)[px] for i in range(3)], 1)
+    return organised_points_at(world, px)
 
 
 @dataclass

@@ -11,6 +11,7 @@ from zerograsp_env.camera import (
     depth_to_points_organised,
     depth_to_points_world,
     intrinsics_matrix,
+    organised_points_at,
     project_points,
     transform_points,
 )
@@ -91,6 +92,9 @@ def test_the_one_unprojection_matches_a_per_pixel_reference():
     np.testing.assert_allclose(depth_to_points_camera(depth, K, mask), ref_cam[keep], rtol=0, atol=1e-12)
     np.testing.assert_allclose(depth_to_points_world(depth, K, T, mask), ref_world[keep], rtol=0, atol=1e-12)
     np.testing.assert_allclose(depth_to_points_camera(depth, K), ref_cam[depth > 0], rtol=0, atol=1e-12)
+    organised = depth_to_points_organised(depth, K, T)
+    flat = np.flatnonzero(keep)[::3]
+    np.testing.assert_array_equal(organised_points_at(organised, flat), organised.reshape(-1, 3)[flat])
     # projecting the points back gives their pixels and depths
     uv, z = project_points(ref_world, K, T)
     v, u = np.mgrid[0:30, 0:40]

@@ -28,6 +28,7 @@ __all__ = [
     "cam_to_world_opencv",
     "depth_to_points_camera",
     "depth_to_points_organised",
+    "organised_points_at",
     "depth_to_points_world",
     "project_points",
     "transform_points",
@@ -238,6 +239,16 @@ def depth_to_points_organised(
         planes[i] += t[i]
     return np.moveaxis(planes, 0, -1)
 
+
+
+def organised_points_at(points: np.ndarray, flat_px: np.ndarray) -> np.ndarray:
+    """(N, 3) points of an organised (H, W, 3) image at row-major flat pixel indices (N,).
+
+    Gathers each coordinate from its plane: with :func:`depth_to_points_organised`'s world
+    points (contiguous planes) this is a contiguous read per coordinate, much faster than
+    ``points.reshape(-1, 3)[flat_px]`` on its strided view; the values are the same.
+    """
+    return np.stack([points[..., i].reshape(-1)[flat_px] for i in range(3)], axis=1)
 
 def depth_to_points_camera(
     depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray | None = None
