@@ -64,17 +64,17 @@ def diagnose(policy_name: str, scene: str, object_dir: str | None, seed: int, ro
                 truth = env.unwrapped.privileged_objects()
                 d = decide(policy, obs, truth if is_privileged(policy) else None)
                 grasp = None if d.error or not np.all(np.isfinite(d.action)) else Grasp.from_action(d.action)
-                counts = {}
-                for o in truth if grasp is not None else []:
-                    if o.name not in surfaces:
-                        mesh = trimesh.Trimesh(o.asset.vertices_m, o.asset.faces, process=False)
-                        surfaces[o.name] = trimesh.sample.sample_surface_even(mesh, SURFACE_SAMPLES, seed=0)[0]
-                    counts[o.name] = _between(grasp, trimesh.transform_points(surfaces[o.name], o.T_world_object))
-                recon = None
-                target = (d.output.debug or {}).get("target_label")
-                for rec in d.output.reconstructions or []:
-                    if grasp is not None and rec.get("label") == target:
-                        recon = _between(grasp, rec["points_world_m"])
+                counts, recon = {}, None
+                if grasp is not None:
+                    for o in truth:
+                        if o.name not in surfaces:
+                            mesh = trimesh.Trimesh(o.asset.vertices_m, o.asset.faces, process=False)
+                            surfaces[o.name] = trimesh.sample.sample_surface_even(mesh, SURFACE_SAMPLES, seed=0)[0]
+                        counts[o.name] = _between(grasp, trimesh.transform_points(surfaces[o.name], o.T_world_object))
+                    target = (d.output.debug or {}).get("target_label")
+                    for rec in d.output.reconstructions or []:
+                        if rec.get("label") == target:
+                            recon = _between(grasp, rec["points_world_m"])
                 obs, _, terminated, truncated, info = env.step(d.action)
                 done = terminated or truncated
                 a = info["attempt"]
