@@ -26,13 +26,22 @@ from .model import ModelConfig, ZeroGraspNet
 __all__ = ["DEFAULT_WEIGHTS", "ExportConfig", "build_parser", "export_checkpoint", "load_model", "load_weights",
            "main", "read_weights", "save_weights", "transfer_weights"]
 
+_DTYPES = {"float32": torch.float32, "float16": torch.float16}
+
 #: The weights the policy loads by default.
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "zerograsp.safetensors"
 
 
-def save_weights(model: ZeroGraspNet, path: str | Path, provenance: dict | None = None) -> Path:
-    """Write ``model``'s tensors and config to ``path`` atomically (parent folders created)."""
+def save_weights(model: ZeroGraspNet, path: str | Path, provenance: dict | None = None,
+                 dtype: torch.dtype | None = None) -> Path:
+    """Write ``model``'s tensors and config to ``path`` atomically (parent folders created).
+
+    ``dtype`` (e.g. ``torch.float16``) stores the floating-point tensors in that type (half
+    the file for float16); loading casts them back to the network's dtype. Integer tensors
+    (counters) keep theirs."""
     tensors = {k: v.detach().to("cpu").contiguous() for k, v in model.state_dict().items()}
+    if dtype is not None:
+        tensors = {k: v.to(dtype) if v.is_floating_point() else v for k, v in tensors.items()}
     meta = {"config": json.dumps(dataclasses.asdict(model.config)), "provenance": json.dumps(provenance or {})}
     return atomic_write_bytes(path, safetensors_bytes(tensors, metadata=meta))
 
@@ -127,9 +136,12 @@ def transfer_weights(model: ZeroGraspNet, path: str | Path) -> dict:
     return {"copied": len(copied), "fresh": fresh}
 
 
-def export_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
+def export_checkpoint(checkpoint: str | Path, out: str | Path, dtype: str = "float32") -> Path:
     """Write the weights of a training checkpoint (``policy.train``'s ``checkpoint.pt``) to a
-    safetensors file, with the step, wall time and data folder as provenance."""
+    safetensors file, with the step, wall time and data folder as provenance; ``dtype``
+    ``"float16"`` halves the file (the ablation weights ship so)."""
+    if dtype not in _DTYPES:
+        raise ZeroGraspError(f"dtype must be one of {sorted(_DTYPES)}, got {dtype!r}")
     checkpoint = Path(checkpoint)
     if not checkpoint.is_file():
         raise ZeroGraspError(f"checkpoint {str(checkpoint)!r} does not exist")
@@ -139,8 +151,8 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
     return save_weights(model, out, {
         "checkpoint": str(checkpoint), "steps": int(state["step"]), "wall_time_s": round(float(state["elapsed_s"]), 1),
         "data": state.get("data"), "config_name": state.get("config_name"), "train_config": state.get("train_config"),
-        **(state.get("lineage") or {}),
-    })
+        "stored_dtype": dtype, **(state.get("lineage") or {}),
+    }, dtype=_DTYPES[dtype])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -150,10 +162,13 @@ class ExportConfig:
     Attributes:
         checkpoint: Training checkpoint (required): RUN/checkpoint.pt of zerograsp-train.
         out: Weights file to write (required), e.g. policy/weights/zerograsp.safetensors.
+        dtype: Stored type of the floating-point tensors: float32, or float16 (half the file;
+            the network still runs in float32).
     """
 
     checkpoint: str | None = None
     out: str | None = None
+    dtype: str = "float32"
 
     def __post_init__(self) -> None:
         if not self.checkpoint or not self.out:
@@ -162,14 +177,14 @@ class ExportConfig:
 
 def build_parser():
     """The ``zerograsp-export-weights`` parser: every :class:`ExportConfig` field."""
-    return config_parser(ExportConfig, prog="zerograsp-export-weights")
+    return config_parser(ExportConfig, prog="zerograsp-export-weights", choices={"dtype": sorted(_DTYPES)})
 
 
 @command
 def main(argv: list[str] | None = None) -> int:
     """``zerograsp-export-weights --checkpoint RUN/checkpoint.pt --out FILE.safetensors``."""
     cfg = config_from_args(ExportConfig, build_parser().parse_args(argv))
-    path = export_checkpoint(cfg.checkpoint, cfg.out)
+    path = export_checkpoint(cfg.checkpoint, cfg.out, cfg.dtype)
     print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
     return 0
 

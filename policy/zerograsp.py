@@ -38,7 +38,9 @@ This module holds the pipeline and the policy; its parameters are
 :class:`policy.zerograsp_config.ZeroGraspConfig` (re-exported here).
 
 Registered names: ``zerograsp``, ``zerograsp-network-only``, ``zerograsp-depth-masks``, ``zerograsp-no-refine``,
-``zerograsp-no-collision``, ``zerograsp-depth-collision`` and ``octree-unet`` (the octree U-Net
+``zerograsp-no-collision``, ``zerograsp-depth-collision``, the network ablations
+``zerograsp-no-cvae``, ``zerograsp-no-multi-object`` and ``zerograsp-no-occlusion`` (the same
+pipeline on networks trained without that part) and ``octree-unet`` (the octree U-Net
 baseline weights, without refinement-free shortcuts: the same pipeline).
 """
 
@@ -474,6 +476,24 @@ def zerograsp_no_collision() -> ZeroGraspPolicy:
 def zerograsp_depth_collision() -> ZeroGraspPolicy:
     """Ablation: collision check on the observed points only (as GSNet)."""
     return _variant("zerograsp-depth-collision", collision="depth")
+
+
+def zerograsp_no_cvae() -> ZeroGraspPolicy:
+    """Network ablation: the same pipeline on the network trained without the CVAE (no latent
+    code), ``zerograsp_no_cvae.safetensors``."""
+    return _variant("zerograsp-no-cvae", "zerograsp_no_cvae.safetensors")
+
+
+def zerograsp_no_multi_object() -> ZeroGraspPolicy:
+    """Network ablation: the network trained without the multi-object transformer (each object
+    encoded alone), ``zerograsp_no_multi_object.safetensors``."""
+    return _variant("zerograsp-no-multi-object", "zerograsp_no_multi_object.safetensors")
+
+
+def zerograsp_no_occlusion() -> ZeroGraspPolicy:
+    """Network ablation: the network trained without the 3D occlusion fields,
+    ``zerograsp_no_occlusion.safetensors``."""
+    return _variant("zerograsp-no-occlusion", "zerograsp_no_occlusion.safetensors")
 
 
 def octree_unet() -> ZeroGraspPolicy:

@@ -363,15 +363,18 @@ def test_parts_switch_off(batch, cfg, off):
     assert all(p.grad is not None for p in net.parameters())
 
 
-def test_shipped_weights_are_the_presets_they_are_named_after():
-    """The policy's default file holds the ``zerograsp`` preset (latent level 2) and
-    ``zerograsp_large.safetensors`` the ``zerograsp-large`` one: a preset edited without
-    retraining, or a file swapped without the preset, fails here."""
+@pytest.mark.parametrize("name", ["zerograsp", "zerograsp-large", "zerograsp-no-cvae", "zerograsp-no-multi-object",
+                                  "zerograsp-no-occlusion"])
+def test_shipped_weights_are_the_presets_they_are_named_after(name):
+    """The policy's default file holds the ``zerograsp`` preset (latent level 2), and each other
+    file (``zerograsp_large.safetensors``, the ablations' ``zerograsp_no_cvae.safetensors`` ...)
+    the preset of its name: a preset edited without retraining, or a file swapped without the
+    preset, fails here."""
     from policy.weights import DEFAULT_WEIGHTS, load_model
 
-    for path, name in ((DEFAULT_WEIGHTS, "zerograsp"), (DEFAULT_WEIGHTS.with_name("zerograsp_large.safetensors"),
-                                                        "zerograsp-large")):
-        assert load_model(path).config == get_config(name), name
+    path = DEFAULT_WEIGHTS.with_name(name.replace("-", "_") + ".safetensors")
+    assert load_model(path).config == get_config(name), name
+    assert get_config("zerograsp").latent_depth == get_config("zerograsp-large").latent_depth - 1
     assert get_config("zerograsp").latent_depth == get_config("zerograsp-large").latent_depth - 1
 
 

@@ -20,11 +20,14 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("zerograsp_env", "zerograsp_env.evaluation", "policy", "policy.data", "policy.model")
 POLICIES = {
     "oracle", "geometric", "zerograsp", "zerograsp-large", "zerograsp-network-only", "zerograsp-depth-masks", "zerograsp-no-refine",
-    "zerograsp-no-collision", "zerograsp-depth-collision", "octree-unet", "vgn",
+    "zerograsp-no-collision", "zerograsp-depth-collision", "zerograsp-no-cvae", "zerograsp-no-multi-object",
+    "zerograsp-no-occlusion", "octree-unet", "vgn",
 }
 #: Files the env and the policies read from their own package at run time (not Python code).
 RUNTIME_DATA = ("policy/weights/zerograsp.safetensors", "policy/weights/zerograsp_large.safetensors",
-                "policy/weights/octree_unet.safetensors")
+                "policy/weights/octree_unet.safetensors", "policy/weights/zerograsp_no_cvae.safetensors",
+                "policy/weights/zerograsp_no_multi_object.safetensors",
+                "policy/weights/zerograsp_no_occlusion.safetensors")
 
 
 @pytest.fixture(scope="module")

@@ -18,7 +18,8 @@ from zerograsp_env.policies import (
 
 BUILTIN = {
     "oracle", "geometric", "zerograsp", "zerograsp-large", "zerograsp-depth-masks", "zerograsp-no-refine",
-    "zerograsp-no-collision", "zerograsp-depth-collision", "octree-unet",
+    "zerograsp-no-collision", "zerograsp-depth-collision", "zerograsp-no-cvae", "zerograsp-no-multi-object",
+    "zerograsp-no-occlusion", "octree-unet",
 }
 
 _USER_MODULE = '''

@@ -158,6 +158,30 @@ def test_weights_round_trip_and_clear_mismatch_errors(tmp_path):
         load_model(tmp_path / "junk.safetensors")
 
 
+def test_float16_export_halves_the_file_and_loads_back_into_a_float32_network(run, tmp_path):
+    """--dtype float16: the stored floating-point tensors are float16, the file about half the
+    float32 one, and the loaded network runs in float32 with every weight within float16
+    rounding of the checkpoint's."""
+    from safetensors.torch import load_file
+
+    from policy.weights import export_checkpoint, main
+
+    _, out, _ = run
+    full = export_checkpoint(out / "checkpoint.pt", tmp_path / "w32.safetensors")
+    assert main(["--checkpoint", str(out / "checkpoint.pt"), "--out", str(tmp_path / "w16.safetensors"),
+                 "--dtype", "float16"]) == 0
+    half = tmp_path / "w16.safetensors"
+    stored = load_file(str(half))
+    assert {v.dtype for v in stored.values() if v.is_floating_point()} == {torch.float16}
+    assert half.stat().st_size < 0.6 * full.stat().st_size
+    a, b = load_model(full), load_model(half)
+    for (k, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items()):
+        assert y.dtype == x.dtype, k
+        assert torch.allclose(x, y, rtol=1e-3, atol=1e-4), k
+    with pytest.raises(ZeroGraspError, match="dtype"):
+        export_checkpoint(out / "checkpoint.pt", tmp_path / "w8.safetensors", dtype="int8")
+
+
 def test_reconstruction_evaluation_reports_both_methods(run):
     from zerograsp_env.evaluation.reconstruction import evaluate_reconstruction
 
