@@ -375,7 +375,6 @@ def test_shipped_weights_are_the_presets_they_are_named_after(name):
     path = DEFAULT_WEIGHTS.with_name(name.replace("-", "_") + ".safetensors")
     assert load_model(path).config == get_config(name), name
     assert get_config("zerograsp").latent_depth == get_config("zerograsp-large").latent_depth - 1
-    assert get_config("zerograsp").latent_depth == get_config("zerograsp-large").latent_depth - 1
 
 
 def test_octree_unet_preset_is_the_baseline(scenes):

@@ -240,7 +240,6 @@ def depth_to_points_organised(
     return np.moveaxis(planes, 0, -1)
 
 
-
 def organised_points_at(points: np.ndarray, flat_px: np.ndarray) -> np.ndarray:
     """(N, 3) points of an organised (H, W, 3) image at row-major flat pixel indices (N,).
 
@@ -249,6 +248,7 @@ def organised_points_at(points: np.ndarray, flat_px: np.ndarray) -> np.ndarray:
     ``points.reshape(-1, 3)[flat_px]`` on its strided view; the values are the same.
     """
     return np.stack([points[..., i].reshape(-1)[flat_px] for i in range(3)], axis=1)
+
 
 def depth_to_points_camera(
     depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray | None = None
