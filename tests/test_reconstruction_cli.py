@@ -76,6 +76,38 @@ def test_cli_env_mode_passes_its_config(tmp_path, monkeypatch, capsys):
     assert seen[-1] == ("packed", None, 50, 0, None, True, False)
 
 
+def _ball(rng, n: int = 600, radius_m: float = 0.03):
+    """(n, 3) points on a sphere [m] and their unit normals."""
+    v = rng.normal(size=(n, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    return (radius_m * v).astype(np.float32), v.astype(np.float32)
+
+
+def test_paired_differences_resample_the_scenes():
+    rng = np.random.default_rng(0)
+    scores = recon._Scores(["exact", "shifted", "same"], knn=8)
+    for scene in range(5):
+        for _ in range(2):
+            gt, normals = _ball(rng)
+            exact = {"points_m": gt, "normals": normals}
+            scores.add("ball", gt[gt[:, 2] < 0], gt, normals,
+                       {"exact": exact, "shifted": {"points_m": gt + np.float32([0.015, 0, 0]), "normals": normals},
+                        "same": exact}, scene=scene)
+    res = scores.result()
+    paired = res["paired"]
+    assert paired["reference"] == "exact" and set(paired) == {"reference", "shifted", "same", "observed_points_only"}
+    f1, cd = paired["shifted"]["f1"], paired["shifted"]["chamfer_mm"]
+    assert (f1["clusters"], f1["count"]) == (5, 10)
+    assert f1["estimate"] == pytest.approx(res["shifted"]["f1"] - res["exact"]["f1"], abs=0.01)
+    assert f1["high"] < 0 < cd["low"] and f1["p_value"] < 0.05 and cd["p_value"] < 0.05
+    assert paired["same"]["f1"]["estimate"] == 0 and paired["same"]["f1"]["p_value"] == 1
+    table = recon.markdown_table(res)
+    assert "| method | objects | CD [mm] | F1@1cm | NC | F1 - exact [95 % CI], p | CD - exact [mm] [95 % CI], p |" in table
+    row = next(line for line in table.splitlines() if line.startswith("| shifted |"))
+    assert row.count("[") == 2 and f"{f1['estimate']:+.2f} [{f1['low']:+.2f}, {f1['high']:+.2f}]" in row
+    assert next(line for line in table.splitlines() if line.startswith("| exact |")).endswith("| - | - |")
+
+
 @pytest.mark.parametrize("argv, message", [
     ([], "--data"),
     ([], "--scene"),
@@ -141,6 +173,10 @@ def test_env_scenes_score_every_method_on_the_builtin_objects(env_result):
         assert 0 <= m["f1"] <= 100 and 0 <= m["normal_consistency"] <= 100
         assert sum(fam[name]["objects"] for fam in env_result["per_family"].values()) == objects
     assert "| observed_points_only |" in recon.markdown_table(env_result)
+    paired = env_result["paired"]
+    assert paired["reference"] == names[0] and set(paired) == {"reference", *names[1:]}
+    assert paired[names[1]]["f1"]["count"] == objects and paired[names[1]]["f1"]["estimate"] == pytest.approx(
+        env_result[names[1]]["f1"] - env_result[names[0]]["f1"], abs=0.01)
 
 
 def test_env_scenes_are_deterministic(env_result):

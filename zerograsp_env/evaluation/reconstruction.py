@@ -24,7 +24,9 @@ Every visible object is reconstructed by each network (by default the shipped ``
 in the camera frame (OpenCV axes: x right, y down, z forward) [m]. The trivial baseline
 "observed points only" uses the object's masked depth points with normals estimated from them.
 Results are averaged over objects, overall and per family (dataset: object family; env: object
-name).
+name). Every method is compared with the first network on the same objects: the paired
+difference of F1 and of CD with a 95 % percentile-bootstrap interval and p-value, resampling
+the scenes (dataset items or env rounds; :func:`zerograsp_env.evaluation.statistics.paired_bootstrap`).
 """
 
 from __future__ import annotations
@@ -158,8 +160,9 @@ class _Scores:
         self.knn = knn
         self.per: dict[str, list] = {k: [] for k in self.names}
         self.fam: dict[str, dict[str, list]] = defaultdict(lambda: {k: [] for k in self.names})
+        self.scene_of_object: list[int] = []
 
-    def add(self, family: str, observed, gt, gt_normals, predictions: dict[str, dict]) -> None:
+    def add(self, family: str, observed, gt, gt_normals, predictions: dict[str, dict], scene: int = 0) -> None:
         """Score one object.
 
         Args:
@@ -168,6 +171,7 @@ class _Scores:
             gt, gt_normals: (N, 3) ground-truth surface points [m] and unit normals.
             predictions: ``{method: {"points_m" (M, 3), "normals" (M, 3)}}`` (the network's
                 output for this object).
+            scene: The scene the object was seen in (the cluster of the paired bootstrap).
         """
         import torch
 
@@ -184,20 +188,47 @@ class _Scores:
             vals = (np.nan, 0.0, 0.0) if m is None else (m.chamfer_mm, m.f1, m.normal_consistency)
             self.per[k].append(vals)
             self.fam[family][k].append(vals)
+        self.scene_of_object.append(int(scene))
 
     @staticmethod
-    def summary(rows: list) -> dict:
+    def _rows(rows: list) -> np.ndarray:
+        """(N, 3) CD [mm], F1, NC per object; an undefined CD (nothing reconstructed) is the
+        worst CD of the same method."""
         r = np.array(rows, dtype=float).reshape(-1, 3)
         cd = r[:, 0]
-        cd = np.where(np.isfinite(cd), cd, np.nanmax(cd) if np.isfinite(cd).any() else np.nan)
-        return {"objects": len(r), "chamfer_mm": round(float(np.mean(cd)), 3), "f1": round(float(r[:, 1].mean()), 2),
+        r[:, 0] = np.where(np.isfinite(cd), cd, np.nanmax(cd) if np.isfinite(cd).any() else np.nan)
+        return r
+
+    @classmethod
+    def summary(cls, rows: list) -> dict:
+        r = cls._rows(rows)
+        return {"objects": len(r), "chamfer_mm": round(float(np.mean(r[:, 0])), 3), "f1": round(float(r[:, 1].mean()), 2),
                 "normal_consistency": round(float(r[:, 2].mean()), 2)}
 
+    def paired(self) -> dict:
+        """``{"reference": first method, method: {"f1": ..., "chamfer_mm": ...}}``: every other
+        method minus the first on the same objects (:class:`PairedBootstrap` dicts, scenes
+        resampled)."""
+        from .statistics import paired_bootstrap
+
+        ref = self.names[0]
+        scenes = np.asarray(self.scene_of_object, dtype=int)
+        groups = [np.flatnonzero(scenes == s) for s in np.unique(scenes)]
+        base = self._rows(self.per[ref])
+        out: dict = {"reference": ref}
+        for name in self.names[1:]:
+            rows = self._rows(self.per[name])
+            out[name] = {metric: paired_bootstrap([rows[g, col] for g in groups], [base[g, col] for g in groups]).to_dict()
+                         for metric, col in (("f1", 1), ("chamfer_mm", 0))} if len(groups) else {}
+        return out
+
     def result(self) -> dict:
-        """``{"methods": {name: summary}, name: summary..., "per_family": {family: {name: summary}}}``."""
+        """``{"methods": {name: summary}, name: summary..., "per_family": {family: {name: summary}},
+        "paired": :meth:`paired`}``."""
         methods = {k: self.summary(v) for k, v in self.per.items()}
         return {"methods": methods, **methods,
-                "per_family": {f: {k: self.summary(v[k]) for k in self.names} for f, v in sorted(self.fam.items())}}
+                "per_family": {f: {k: self.summary(v[k]) for k in self.names} for f, v in sorted(self.fam.items())},
+                "paired": self.paired()}
 
 
 def evaluate_reconstruction(data: str, split: str = "test", weights: str | dict[str, str] | None = None,
@@ -216,7 +247,10 @@ def evaluate_reconstruction(data: str, split: str = "test", weights: str | dict[
         plus each summary at the top level under its name (``observed_points_only`` too);
         a summary is ``{"objects", "chamfer_mm", "f1", "normal_consistency"}`` (CD in [mm], F1
         at 1 cm and NC as :func:`policy.metrics.reconstruction_metrics` gives them), all
-        metrics in the camera frame.
+        metrics in the camera frame; ``paired``: every other method against the first network on
+        the same objects, ``{"reference": name, method: {"f1": d, "chamfer_mm": d}}`` with ``d``
+        a :class:`~zerograsp_env.evaluation.statistics.PairedBootstrap` dict (method minus
+        reference, (scene, view) items resampled).
     """
     from tqdm import tqdm
 
@@ -233,7 +267,7 @@ def evaluate_reconstruction(data: str, split: str = "test", weights: str | dict[
         preds = {name: m.predict([item])[0] for name, m in models.items()}
         for j, obj in enumerate(item["objects"]):
             scores.add(obj["family"], obj["partial_points"], obj["surface_points"], obj["surface_normals"],
-                       {name: p[j] for name, p in preds.items()})
+                       {name: p[j] for name, p in preds.items()}, scene=i)
     res = scores.result()
     return {"split": split, "items": n, "weights": weights, "methods": res.pop("methods"), **res}
 
@@ -306,8 +340,8 @@ def evaluate_env_reconstruction(scene: str, object_dir: str | None, rounds: int 
 
     Returns:
         As :func:`evaluate_reconstruction` (``methods``, each summary under its name,
-        ``per_family`` grouped by object name, metrics in the camera frame: CD [mm], F1 at
-        1 cm, NC), with ``scene``, ``object_dir``, ``rounds``, ``seed``, ``depth_noise``,
+        ``per_family`` grouped by object name, ``paired`` with the rounds resampled, metrics in
+        the camera frame: CD [mm], F1 at 1 cm, NC), with ``scene``, ``object_dir``, ``rounds``, ``seed``, ``depth_noise``,
         ``items`` (rounds) and ``weights`` in place of ``split``.
     """
     import gymnasium as gym
@@ -332,7 +366,7 @@ def evaluate_env_reconstruction(scene: str, object_dir: str | None, rounds: int 
             preds = {name: m.predict([net_scene])[0] for name, m in models.items()}
             for obj in truth:
                 scores.add(obj["name"], obj["partial_points"], obj["surface_points"], obj["surface_normals"],
-                           {name: p[obj["index"]] for name, p in preds.items()})
+                           {name: p[obj["index"]] for name, p in preds.items()}, scene=r)
     finally:
         env.close()
     res = scores.result()
@@ -340,11 +374,30 @@ def evaluate_env_reconstruction(scene: str, object_dir: str | None, rounds: int 
             "items": rounds, "weights": weights, "methods": res.pop("methods"), **res}
 
 
+def _difference(d: dict | None) -> str:
+    """``+1.23 [+0.10, +2.40], p 0.031`` of a PairedBootstrap dict (``-`` when absent)."""
+    if not d:
+        return "-"
+    if d.get("low") is None:
+        return f"{d['estimate']:+.2f}"
+    return f"{d['estimate']:+.2f} [{d['low']:+.2f}, {d['high']:+.2f}], p {d['p_value']:.3g}"
+
+
 def markdown_table(res: dict) -> str:
-    """The overall and per-family metrics as a Markdown table."""
-    lines = ["| method | objects | CD [mm] | F1@1cm | NC |", "|---|---|---|---|---|"]
+    """The overall and per-family metrics as a Markdown table; with ``paired``, each method's
+    F1 and CD difference from the first network [95 % CI] and p-value."""
+    paired = res.get("paired") or {}
+    ref = paired.get("reference")
+    head = "| method | objects | CD [mm] | F1@1cm | NC |"
+    if ref:
+        head += f" F1 - {ref} [95 % CI], p | CD - {ref} [mm] [95 % CI], p |"
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for name, r in res["methods"].items():
-        lines.append(f"| {name} | {r['objects']} | {r['chamfer_mm']:.2f} | {r['f1']:.2f} | {r['normal_consistency']:.2f} |")
+        row = f"| {name} | {r['objects']} | {r['chamfer_mm']:.2f} | {r['f1']:.2f} | {r['normal_consistency']:.2f} |"
+        if ref:
+            d = paired.get(name) or {}
+            row += f" {_difference(d.get('f1'))} | {_difference(d.get('chamfer_mm'))} |"
+        lines.append(row)
     names = list(res["methods"])
     lines += ["", "| family | " + " | ".join(f"{k} F1 / CD" for k in names) + " |", "|---|" + "---|" * len(names)]
     for fam, rows in res["per_family"].items():
