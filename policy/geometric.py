@@ -10,6 +10,8 @@ its other stages live in :mod:`policy.perception` (geometry of the observation),
 Algorithm (all frames world unless noted; gripper frame = GraspNet: x approach, y closing,
 origin at the TCP = centre between the finger pads):
 
+0. Divide the depth map by its global scale error, measured on the table of known height
+   (``table_depth_scale``, :func:`policy.support_plane.depth_scale_from_table`).
 1. Unproject the depth map to an organised (H, W, 3) point image; normals from the cross
    product of neighbouring pixels (same label, no depth jump), 3x3-smoothed and oriented
    towards the camera. Per segmentation label: voxel-downsampled points + normals. Obstacles
@@ -72,6 +74,7 @@ from .geometric_config import GeometricConfig
 from .grasp_nms import grasp_nms
 from .memory import RepeatMemory
 from .perception import DepthView, depth_view, free_space_state, voxel_downsample
+from .support_plane import depth_scale_from_table
 
 __all__ = ["GeometricConfig", "GeometricPolicy"]
 
@@ -210,6 +213,8 @@ class GeometricPolicy:
             raise ValueError(f"intrinsics/cam_to_world: expected (3, 3)/(4, 4), found {K.shape}/{cam_to_world.shape}")
         if len(qpos) < 7:
             raise ValueError(f"robot_qpos: expected shape (9,), found {qpos.shape}")
+        if cfg.table_depth_scale:
+            depth = depth / np.float32(depth_scale_from_table(depth, K, cam_to_world, 0.0, seg == 0))
         key = zlib.crc32(depth.tobytes()) ^ zlib.crc32(seg.tobytes())
         rng = np.random.default_rng([self._seed, key])
 

@@ -66,6 +66,9 @@ class GeometricConfig:
             multiplied by ``repeat_penalty`` per such attempt (:mod:`policy.memory`).
         num_candidates_out: Candidates returned for display.
         num_rejected_out: Rejected grasps returned per reason for display.
+        table_depth_scale: Divide the depth map by its global scale error, measured on the
+            table (world z = 0) as :class:`~policy.zerograsp_config.ZeroGraspConfig` does
+            (:func:`policy.support_plane.depth_scale_from_table`).
     """
 
     num_samples_per_object: int = 150
@@ -107,6 +110,7 @@ class GeometricConfig:
     repeat_penalty: float = 0.5
     num_candidates_out: int = 50
     num_rejected_out: int = 20
+    table_depth_scale: bool = True
 
     @property
     def repeat(self) -> RepeatConfig:

@@ -15,7 +15,7 @@ import numpy as np
 
 from .segmentation_config import DepthSegmentationConfig
 
-__all__ = ["PlaneFit", "fit_support_plane"]
+__all__ = ["PlaneFit", "depth_scale_from_table", "fit_support_plane"]
 
 
 @dataclass(frozen=True)
@@ -147,3 +147,74 @@ def fit_support_plane(points_m: np.ndarray, config: DepthSegmentationConfig = De
     if inliers.sum() < config.min_plane_inliers or n @ up < math.cos(math.radians(config.max_plane_tilt_deg)):
         return None
     return PlaneFit(normal=n, offset=d, num_inliers=int(inliers.sum()))
+
+
+def depth_scale_from_table(
+    depth_m: np.ndarray,
+    intrinsics: np.ndarray,
+    cam_to_world: np.ndarray,
+    table_height_m: float = 0.0,
+    background: np.ndarray | None = None,
+    search_m: float = 0.1,
+    max_points: int = 20000,
+    max_scale_error: float = 0.2,
+    config: DepthSegmentationConfig = DepthSegmentationConfig(),
+) -> float:
+    """The global depth-scale factor ``s`` of a depth map, measured on the table of known height.
+
+    A depth sensor's scale error (GIGA's dex noise multiplies the whole image by one gamma
+    draw of std 3 %) moves every point along its camera ray: ``measured = s * true``. At 0.7 m
+    that is about 2 cm, which puts a grasp beside a small object. The table's height in the
+    world frame is a calibration the robot has (:attr:`ZeroGraspConfig.table_height_m`), so the
+    scale is recovered from the plane fitted to the measured table: a scale about the camera
+    centre keeps the plane's orientation and multiplies its distance to the camera by ``s``.
+    ``depth_m / s`` is the corrected depth.
+
+    Args:
+        depth_m: (H, W) z-depth [m], 0 = no measurement.
+        intrinsics: (3, 3) pinhole intrinsics K [px].
+        cam_to_world: (4, 4) camera (OpenCV axes) to world transform.
+        table_height_m: World height of the table top [m] (the world's z axis is up).
+        background: (H, W) bool, True where a pixel may be table (e.g. ``masks == 0``); None:
+            every pixel.
+        search_m: Only measured points within this height of the table join the fit [m]
+            (3 % of 0.7 m is 2 cm; objects' tops farther away do not).
+        max_points: The fit uses a seeded subsample of at most this many points.
+        max_scale_error: A factor farther than this from 1 (no table in view, a wrong
+            calibration) is not trusted: 1.0 is returned.
+        config: RANSAC parameters of :func:`fit_support_plane`.
+
+    Returns:
+        ``s`` (1.0 when no table plane is found or the camera is not above it).
+
+    Raises:
+        ValueError: Arrays of the wrong shape.
+    """
+    from zerograsp_env.camera import depth_to_points_organised
+
+    depth = np.asarray(depth_m, dtype=np.float64)
+    K = np.asarray(intrinsics, dtype=np.float64)
+    T = np.asarray(cam_to_world, dtype=np.float64)
+    if depth.ndim != 2 or K.shape != (3, 3) or T.shape != (4, 4):
+        raise ValueError(f"depth / intrinsics / cam_to_world: expected (H, W) / (3, 3) / (4, 4), "
+                         f"found {depth.shape} / {K.shape} / {T.shape}")
+    ok = np.isfinite(depth) & (depth > 0)
+    if background is not None:
+        background = np.asarray(background, dtype=bool)
+        if background.shape != depth.shape:
+            raise ValueError(f"background: expected shape {depth.shape}, found {background.shape}")
+        ok &= background
+    camera_height_m = float(T[2, 3]) - table_height_m
+    if camera_height_m <= 0:
+        return 1.0
+    world = depth_to_points_organised(np.where(ok, depth, 0.0), K, T)
+    ok &= np.abs(world[..., 2] - table_height_m) < search_m
+    at = np.flatnonzero(ok)
+    if len(at) > max_points:
+        at = at[_sorted_sample(np.random.default_rng(config.ransac_seed), len(at), max_points)]
+    pts = np.stack([world[..., i].reshape(-1)[at] for i in range(3)], axis=1)
+    plane = fit_support_plane(pts, config)
+    if plane is None:
+        return 1.0
+    scale = float(plane.height(T[:3, 3])) / camera_height_m
+    return scale if abs(scale - 1.0) <= max_scale_error else 1.0

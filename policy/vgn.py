@@ -48,6 +48,7 @@ from zerograsp_env.hand import MAX_OPENING_M
 from zerograsp_env.policies import PolicyOutput
 from zerograsp_env.reachability import ReachabilityChecker
 
+from .support_plane import depth_scale_from_table
 from .vgn_network import RESOLUTION, VGNNetwork, load_vgn, resolve_weights_path
 
 __all__ = [
@@ -60,6 +61,7 @@ __all__ = [
     "VGNPolicy",
     "detect_grasps",
     "surface_points_world",
+    "vgn_table_scale",
     "vgn_to_grasp",
     "workspace_tsdf",
 ]
@@ -239,6 +241,10 @@ class VGNConfig:
         max_ik_checks: Grasps tried for reachability, best first.
         max_full_checks: Of those, how many get full line plans (the rest spot checks).
         num_candidates_out: Grasps returned for display.
+        table_depth_scale: Divide the depth map by its global scale error, measured on the
+            table (world z = 0) before the TSDF fusion, as ``zerograsp`` and ``geometric`` do
+            (:func:`policy.support_plane.depth_scale_from_table`). Off in ``vgn`` (the
+            published pipeline), on in ``vgn-table-scale``.
     """
 
     workspace_origin_world_m: tuple[float, float, float] = (0.37, -0.15, -0.05)
@@ -249,6 +255,7 @@ class VGNConfig:
     max_ik_checks: int = 20
     max_full_checks: int = 5
     num_candidates_out: int = 20
+    table_depth_scale: bool = False
 
     @property
     def T_world_workspace(self) -> np.ndarray:
@@ -299,8 +306,12 @@ class VGNPolicy:
         if len(qpos) < 7:
             raise ValueError(f"robot_qpos: expected shape (9,), found {qpos.shape}")
         T_ws = cfg.T_world_workspace
-        tsdf = workspace_tsdf(obs["depth"], np.asarray(obs["intrinsics"], dtype=np.float64),
-                              np.asarray(obs["cam_to_world"], dtype=np.float64), T_ws)
+        depth = np.asarray(obs["depth"], dtype=np.float32)
+        K = np.asarray(obs["intrinsics"], dtype=np.float64)
+        cam_to_world = np.asarray(obs["cam_to_world"], dtype=np.float64)
+        if cfg.table_depth_scale:
+            depth = depth / np.float32(depth_scale_from_table(depth, K, cam_to_world, 0.0))
+        tsdf = workspace_tsdf(depth, K, cam_to_world, T_ws)
         t1 = time.perf_counter()
         with torch.no_grad():
             out = self.network(torch.from_numpy(tsdf)[None, None])
@@ -331,3 +342,12 @@ class VGNPolicy:
                 "widths_m": widths_m[: cfg.num_candidates_out].tolist(),
             },
         )
+
+
+def vgn_table_scale(weights_path: str | os.PathLike | None = None) -> VGNPolicy:
+    """``vgn`` with the depth-scale correction on the table that ``zerograsp`` and
+    ``geometric`` use (``VGNConfig.table_depth_scale``): the same published network, the same
+    calibration as our policies."""
+    policy = VGNPolicy(weights_path, VGNConfig(table_depth_scale=True))
+    policy.name = "vgn-table-scale"
+    return policy

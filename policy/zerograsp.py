@@ -3,6 +3,8 @@
 Pipeline of :meth:`ZeroGraspPolicy.predict` (RGB-D, intrinsics, extrinsics and optional masks
 in; ranked grasps and per-object reconstructions out; nothing else is read):
 
+0. **depth scale**: the depth map is divided by its global scale error, measured on the table
+   of known height (``table_depth_scale``, :func:`policy.support_plane.depth_scale_from_table`);
 1. **masks**: the given instance masks (``masks="sim"``: the env's segmentation, when the user
    allows it) or the policy's own from depth (``masks="depth"``: support-plane removal and
    clustering, :mod:`policy.instance_segmentation`);
@@ -38,7 +40,7 @@ This module holds the pipeline and the policy; its parameters are
 :class:`policy.zerograsp_config.ZeroGraspConfig` (re-exported here).
 
 Registered names: ``zerograsp``, ``zerograsp-network-only``, ``zerograsp-depth-masks``, ``zerograsp-no-refine``,
-``zerograsp-no-collision``, ``zerograsp-depth-collision``, the network ablations
+``zerograsp-no-collision``, ``zerograsp-depth-collision``, ``zerograsp-no-table-scale``, the network ablations
 ``zerograsp-no-cvae``, ``zerograsp-no-multi-object`` and ``zerograsp-no-occlusion`` (the same
 pipeline on networks trained without that part) and ``octree-unet`` (the octree U-Net
 baseline weights, without refinement-free shortcuts: the same pipeline).
@@ -70,6 +72,7 @@ from .grasp_nms import RankedGrasps
 from .memory import RepeatMemory
 from .observation import scene_from_arrays
 from .perception import voxel_downsample
+from .support_plane import depth_scale_from_table
 from .zerograsp_config import COLLISION_MODES, MASK_SOURCES, ZeroGraspConfig
 
 __all__ = [
@@ -246,8 +249,12 @@ class ZeroGraspPolicy:
         if K.shape != (3, 3) or T.shape != (4, 4):
             raise ValueError(f"intrinsics / cam_to_world: expected (3, 3) / (4, 4), found {K.shape} / {T.shape}")
         timings, counts = {}, {}
+        if cfg.table_depth_scale:
+            background = np.asarray(masks) == 0 if masks is not None and np.shape(masks) == depth.shape else None
+            depth = depth / np.float32(depth_scale_from_table(depth, K, T, cfg.table_height_m, background))
+        timings["depth_scale_s"] = time.perf_counter() - t0
         seg = self._masks(rgb, depth, K, T, masks)
-        timings["masks_s"] = time.perf_counter() - t0
+        timings["masks_s"] = time.perf_counter() - t0 - timings["depth_scale_s"]
         key = zlib.crc32(depth.tobytes())
         rng = np.random.default_rng([self._seed, key])
         scene = scene_from_arrays(rgb, depth, seg, K, cfg.max_points_per_object, cfg.min_object_pixels, rng)
@@ -476,6 +483,12 @@ def zerograsp_no_collision() -> ZeroGraspPolicy:
 def zerograsp_depth_collision() -> ZeroGraspPolicy:
     """Ablation: collision check on the observed points only (as GSNet)."""
     return _variant("zerograsp-depth-collision", collision="depth")
+
+
+def zerograsp_no_table_scale() -> ZeroGraspPolicy:
+    """Ablation: the depth map as measured, without the depth-scale correction on the table
+    (the policy until 2026-12-25)."""
+    return _variant("zerograsp-no-table-scale", table_depth_scale=False)
 
 
 def zerograsp_no_cvae() -> ZeroGraspPolicy:

@@ -62,6 +62,10 @@ class ZeroGraspConfig:
         max_points_in_collision: Obstacle points tolerated inside the hand boxes.
         min_points_between_fingers: Fewer points between the fingers = empty grasp.
         table_height_m: Height of the table plane in the world frame (calibration).
+        table_depth_scale: Divide the depth map by its global scale error, measured on the
+            table of known height (:func:`policy.support_plane.depth_scale_from_table`) before
+            anything reads it. GIGA's dex noise scales the whole image by one draw of std 3 %
+            (2 cm at 0.7 m); on clean depth the factor is 1 to 0.05 %.
         nms_translation_m, nms_rotation_deg: Grasp-NMS radii.
         max_ranked: Grasps kept after NMS.
         max_ik_checks: Ranked grasps tried with IK in :meth:`ZeroGraspPolicy.act`.
@@ -93,6 +97,7 @@ class ZeroGraspConfig:
     max_points_in_collision: int = 2
     min_points_between_fingers: int = 10
     table_height_m: float = 0.0
+    table_depth_scale: bool = True
     nms_translation_m: float = 0.03
     nms_rotation_deg: float = 30.0
     max_ranked: int = 60

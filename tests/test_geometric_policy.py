@@ -146,3 +146,24 @@ def test_picks_a_box_closed_loop(box_dir):
         assert reward == 1.0 and terminated
     finally:
         env.close()
+
+
+@pytest.mark.parametrize("correct", [True, False])
+def test_a_depth_scale_error_is_removed_on_the_table(scenes, monkeypatch, correct):
+    """The policy divides the depth by its global scale error, measured on the table (z = 0)."""
+    import policy.geometric as geometric
+
+    seen = []
+
+    def spy(depth, *args):
+        seen.append(np.array(depth))
+        return depth_view(depth, *args)
+
+    depth_view = geometric.depth_view
+    monkeypatch.setattr(geometric, "depth_view", spy)
+    obs = dict(scenes[0][0])
+    obs["depth"] = (obs["depth"] * 0.97).astype(np.float32)
+    GeometricPolicy(GeometricConfig(table_depth_scale=correct)).act(obs)
+    valid = scenes[0][0]["depth"] > 0
+    error_m = np.abs(seen[0] - scenes[0][0]["depth"])[valid].max()
+    assert (error_m < 2e-3) if correct else (error_m > 0.01)

@@ -20,8 +20,8 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("zerograsp_env", "zerograsp_env.evaluation", "policy", "policy.data", "policy.model")
 POLICIES = {
     "oracle", "geometric", "zerograsp", "zerograsp-large", "zerograsp-network-only", "zerograsp-depth-masks", "zerograsp-no-refine",
-    "zerograsp-no-collision", "zerograsp-depth-collision", "zerograsp-no-cvae", "zerograsp-no-multi-object",
-    "zerograsp-no-occlusion", "octree-unet", "vgn",
+    "zerograsp-no-collision", "zerograsp-depth-collision", "zerograsp-no-table-scale", "zerograsp-no-cvae", "zerograsp-no-multi-object",
+    "zerograsp-no-occlusion", "octree-unet", "vgn", "vgn-table-scale",
 }
 #: Files the env and the policies read from their own package at run time (not Python code).
 RUNTIME_DATA = ("policy/weights/zerograsp.safetensors", "policy/weights/zerograsp_large.safetensors",

@@ -18,7 +18,7 @@ from zerograsp_env.policies import (
 
 BUILTIN = {
     "oracle", "geometric", "zerograsp", "zerograsp-large", "zerograsp-depth-masks", "zerograsp-no-refine",
-    "zerograsp-no-collision", "zerograsp-depth-collision", "zerograsp-no-cvae", "zerograsp-no-multi-object",
+    "zerograsp-no-collision", "zerograsp-depth-collision", "zerograsp-no-table-scale", "zerograsp-no-cvae", "zerograsp-no-multi-object",
     "zerograsp-no-occlusion", "octree-unet",
 }
 

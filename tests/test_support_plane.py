@@ -96,3 +96,55 @@ def test_blockwise_inlier_counts_match_one_shot(num_points, num_hyp):
     offsets = rng.normal(scale=0.003, size=num_hyp)
     want = (np.abs(sample @ normals.T + offsets) < 0.004).sum(axis=0)
     assert np.array_equal(support_plane._inlier_counts(sample, normals, offsets, 0.004), want)
+
+
+def _table_view(camera_height_m: float = 0.45):
+    """A tilted camera over the table (world z = 0) with a 5 cm box on it.
+
+    Returns:
+        (depth (H, W) [m], K (3, 3), cam_to_world (4, 4), box mask (H, W) bool).
+    """
+    H, W, f = 120, 160, 140.0
+    K = np.array([[f, 0, W / 2], [0, f, H / 2], [0, 0, 1.0]])
+    tilt = math.radians(35.0)  # optical axis 35 deg off straight down, looking along +x
+    z_cam = np.array([math.sin(tilt), 0.0, -math.cos(tilt)])
+    x_cam = np.array([0.0, -1.0, 0.0])
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([x_cam, np.cross(z_cam, x_cam), z_cam])
+    T[:3, 3] = [0.2, 0.0, camera_height_m]
+    v, u = np.mgrid[0:H, 0:W]
+    rays = np.stack([(u - K[0, 2]) / f, (v - K[1, 2]) / f, np.ones((H, W))], -1) @ T[:3, :3].T  # per unit z-depth
+    depth = -T[2, 3] / rays[..., 2]  # on the table
+    top = (0.05 - T[2, 3]) / rays[..., 2]  # on the box's top face, 5 cm up
+    p = T[:3, 3] + top[..., None] * rays
+    box = (np.abs(p[..., 0] - 0.5) < 0.04) & (np.abs(p[..., 1]) < 0.04)
+    depth[box] = top[box]
+    return depth, K, T, box
+
+
+@pytest.mark.parametrize("scale", [0.95, 1.0, 1.04])
+@pytest.mark.parametrize("use_mask", [True, False])
+def test_depth_scale_is_measured_on_the_table(scale, use_mask):
+    depth, K, T, box = _table_view()
+    assert box.sum() > 200
+    rng = np.random.default_rng(0)
+    noisy = depth * scale + rng.normal(0.0, 0.001, depth.shape)  # 1 mm of pixel noise on top
+    estimate = support_plane.depth_scale_from_table(noisy, K, T, 0.0, ~box if use_mask else None)
+    assert abs(estimate - scale) < 1e-3
+    # the corrected depth puts the table back at z = 0 (to the pixel noise)
+    from zerograsp_env.camera import depth_to_points_organised
+
+    z = depth_to_points_organised(noisy / estimate, K, T)[..., 2]
+    assert abs(np.median(z[~box])) < 5e-4
+
+
+def test_depth_scale_falls_back_to_one_without_a_table():
+    depth, K, T, box = _table_view()
+    assert support_plane.depth_scale_from_table(np.zeros_like(depth), K, T) == 1.0
+    assert support_plane.depth_scale_from_table(depth, K, T, table_height_m=1.0) == 1.0  # camera below it
+    assert support_plane.depth_scale_from_table(depth * 1.5, K, T) == 1.0  # beyond max_scale_error
+    assert support_plane.depth_scale_from_table(depth, K, T, background=np.zeros_like(box)) == 1.0
+    with pytest.raises(ValueError, match="background"):
+        support_plane.depth_scale_from_table(depth, K, T, background=box[:10])
+    with pytest.raises(ValueError, match="expected"):
+        support_plane.depth_scale_from_table(depth[None], K, T)

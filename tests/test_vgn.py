@@ -284,3 +284,42 @@ def test_the_policy_grasps_an_object_top_down_in_a_rendered_scene(monkeypatch):
     assert horizontal.min() < 0.01  # above an object
     assert 0.0 < g.position_world_m[2] < objects[horizontal < 0.02, 2].max() + 0.01
     assert out.points_world_m.ndim == 2 and out.points_world_m.shape[1] == 3 and len(out.points_world_m) > 100
+
+
+@pytest.mark.parametrize("correct", [True, False])
+def test_vgn_table_scale_fuses_the_corrected_depth(monkeypatch, correct):
+    """``vgn-table-scale`` divides the depth by its scale error on the table before the TSDF;
+    ``vgn`` (the published pipeline) fuses it as measured."""
+    import gymnasium as gym
+
+    import policy.vgn as vgn
+
+    env = gym.make("ZeroGraspPick-v0", num_objects=1, width=160, height=120)
+    try:
+        obs, _ = env.reset(seed=0)
+    finally:
+        env.close()
+    seen = []
+
+    def spy(depth, *args):
+        seen.append(np.array(depth))
+        return tsdf(depth, *args)
+
+    tsdf = vgn.workspace_tsdf
+    monkeypatch.setattr(vgn, "workspace_tsdf", spy)
+    policy = VGNPolicy(config=vgn.VGNConfig(table_depth_scale=correct), network=VGNNetwork())
+    policy.act({**obs, "depth": (obs["depth"] * 1.03).astype(np.float32)})
+    valid = obs["depth"] > 0
+    error_m = np.abs(seen[0] - obs["depth"])[valid].max()
+    assert (error_m < 2e-3) if correct else (error_m > 0.01)
+
+
+def test_vgn_table_scale_is_registered_with_the_correction_on(saved_state, monkeypatch):
+    from zerograsp_env.policies import make_policy
+
+    tmp, state = saved_state
+    torch.save(state, tmp / "w.pth")
+    monkeypatch.setenv(WEIGHTS_ENV_VAR, str(tmp / "w.pth"))
+    published, calibrated = make_policy("vgn"), make_policy("vgn-table-scale")
+    assert (published.name, published.config.table_depth_scale) == ("vgn", False)
+    assert (calibrated.name, calibrated.config.table_depth_scale) == ("vgn-table-scale", True)

@@ -413,3 +413,26 @@ def test_observed_obstacles_are_the_object_and_raised_pixels_of_the_depth_map(st
     assert not np.any(got[:, 2] < 0.01)  # the table (z = 0) and the unmeasured pixels are out
     with pytest.raises(ValueError, match="stride"):
         observed_obstacle_points(depth, labels, K, T_CAM, 0.01, 0)
+
+
+@pytest.mark.parametrize("correct", [True, False])
+def test_a_depth_scale_error_is_removed_on_the_table_before_the_network(stub_policy, monkeypatch, correct):
+    """GIGA's dex noise scales the whole depth map; the policy measures the factor on the table."""
+    import policy.zerograsp as zg
+
+    seen = []
+
+    def spy(rgb, depth, *args):
+        seen.append(np.array(depth))
+        return scene_from_arrays(rgb, depth, *args)
+
+    scene_from_arrays = zg.scene_from_arrays
+    monkeypatch.setattr(zg, "scene_from_arrays", spy)
+    obs = _obs()
+    scaled = (obs["depth"] * 1.03).astype(np.float32)
+    stub_policy(table_depth_scale=correct).predict(obs["rgb"], scaled, K, T_CAM, obs["segmentation"])
+    error_m = np.abs(seen[0] - obs["depth"]).max()
+    if correct:
+        assert error_m < 1e-3
+    else:
+        assert error_m > 0.01  # 3 % of 0.45-0.5 m
