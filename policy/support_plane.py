@@ -4,6 +4,9 @@ fit of the dominant near-horizontal plane (the table) to world-frame points [m].
 The plane is estimated, never assumed: its height and tilt come from the points. Hypotheses
 are 3-point planes within ``max_plane_tilt_deg`` of ``up_world``, scored by their inlier
 count on a seeded subsample; the best one is refined by least squares on its inliers.
+
+:func:`depth_scale_from_table` compares that fit with the table's known height (a
+calibration) to measure a depth map's global scale error.
 """
 
 from __future__ import annotations
