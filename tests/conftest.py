@@ -202,3 +202,21 @@ def sample_box_surface():
     """``sample(lo, hi, n=6000, seed=0)``: (n, 3) points uniformly on the surface of the
     axis-aligned box [lo, hi] [m] (contact refinement and the ZeroGrasp stub network)."""
     return _sample_box_surface
+
+
+@pytest.fixture()
+def first_argument_spy(monkeypatch):
+    """``spy(module, name) -> list``: wraps ``module.name`` so that every call appends a copy
+    of its first argument (e.g. the depth map a policy stage is given) to the returned list."""
+
+    def install(module, name):
+        seen, original = [], getattr(module, name)
+
+        def spy(first, *args, **kwargs):
+            seen.append(np.array(first))
+            return original(first, *args, **kwargs)
+
+        monkeypatch.setattr(module, name, spy)
+        return seen
+
+    return install
