@@ -123,6 +123,24 @@ def test_torch_style_dataset_items(dataset):
         ds[len(ds)]
 
 
+def test_dataset_items_undo_the_depth_scale_error_of_the_noisy_views(dataset):
+    """The side view's dex noise scales the whole depth map; the items divide it out on the
+    table, as the policies do, so the noisy points lie where the clean ones do."""
+    root, _ = dataset
+    corrected, raw = GraspSceneDataset(root, "train"), GraspSceneDataset(root, "train", table_depth_scale=False)
+    clean = GraspSceneDataset(root, "train", noisy_depth=False)
+    errors = {"corrected": [], "raw": []}
+    for i in range(len(clean)):
+        ref = {o["label"]: o["partial_points"].mean(axis=0) for o in clean[i]["objects"]}
+        for name, ds in (("corrected", corrected), ("raw", raw)):
+            for o in ds[i]["objects"]:
+                if o["label"] in ref:
+                    errors[name].append(np.linalg.norm(o["partial_points"].mean(axis=0) - ref[o["label"]]))
+    assert len(errors["raw"]) == len(errors["corrected"]) > 4
+    assert np.max(errors["raw"]) > 0.01  # some view is off by more than 1 cm as measured
+    assert np.mean(errors["corrected"]) < 0.5 * np.mean(errors["raw"])
+
+
 def test_interrupted_generation_resumes_without_duplicates(dataset, tmp_path, tiny_data_config):
     root, _ = dataset
     copy = tmp_path / "copy"

@@ -28,6 +28,7 @@ from torch.utils.data import Dataset
 from zerograsp_env.camera import depth_to_points_camera, transform_points
 from zerograsp_env.errors import ZeroGraspError
 
+from ..support_plane import depth_scale_from_table
 from .object_store import load_object_record
 from .shards import Manifest, read_npz
 
@@ -104,11 +105,16 @@ class GraspSceneDataset(Dataset):
         max_partial_points: Subsample each object's observed points to at most this many.
         min_visible_pixels: Skip objects with fewer visible pixels in the view.
         seed: Seed of the subsampling (deterministic per item).
+        table_depth_scale: Divide the noisy depth by its global scale error measured on the
+            table, as the policies do (:func:`policy.support_plane.depth_scale_from_table`),
+            so that the network trains on the inputs it sees in the loop.
     """
 
-    def __init__(self, root, split="train", noisy_depth=True, max_partial_points=2048, min_visible_pixels=50, seed=0):
+    def __init__(self, root, split="train", noisy_depth=True, max_partial_points=2048, min_visible_pixels=50, seed=0,
+                 table_depth_scale=True):
         self.index = SceneIndex(root, split)
         self.noisy_depth = noisy_depth
+        self.table_depth_scale = table_depth_scale
         self.max_partial_points = max_partial_points
         self.min_visible_pixels = min_visible_pixels
         self.seed = seed
@@ -126,6 +132,8 @@ class GraspSceneDataset(Dataset):
         T_cam_world = np.linalg.inv(cam_to_world)
         depth = view["depth_noisy"] if self.noisy_depth else view["depth"]
         seg = view["segmentation"]
+        if self.noisy_depth and self.table_depth_scale:
+            depth = depth / np.float32(depth_scale_from_table(depth, K, cam_to_world, 0.0, seg == 0))
         objects = []
         for k, oid in enumerate(scene["object_ids"]):
             mask = (seg == k + 1) & (depth > 0)
