@@ -74,7 +74,7 @@ from .geometric_config import GeometricConfig
 from .grasp_nms import grasp_nms
 from .memory import RepeatMemory
 from .perception import DepthView, depth_view, free_space_state, voxel_downsample
-from .support_plane import depth_scale_from_table
+from .support_plane import table_corrected_depth
 
 __all__ = ["GeometricConfig", "GeometricPolicy"]
 
@@ -214,7 +214,7 @@ class GeometricPolicy:
         if len(qpos) < 7:
             raise ValueError(f"robot_qpos: expected shape (9,), found {qpos.shape}")
         if cfg.table_depth_scale:
-            depth = depth / np.float32(depth_scale_from_table(depth, K, cam_to_world, 0.0, seg == 0))
+            depth = table_corrected_depth(depth, K, cam_to_world, 0.0, seg == 0)
         key = zlib.crc32(depth.tobytes()) ^ zlib.crc32(seg.tobytes())
         rng = np.random.default_rng([self._seed, key])
 

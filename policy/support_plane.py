@@ -6,7 +6,8 @@ are 3-point planes within ``max_plane_tilt_deg`` of ``up_world``, scored by thei
 count on a seeded subsample; the best one is refined by least squares on its inliers.
 
 :func:`depth_scale_from_table` compares that fit with the table's known height (a
-calibration) to measure a depth map's global scale error.
+calibration) to measure a depth map's global scale error; :func:`table_corrected_depth`
+divides it out.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import numpy as np
 
 from .segmentation_config import DepthSegmentationConfig
 
-__all__ = ["PlaneFit", "depth_scale_from_table", "fit_support_plane"]
+__all__ = ["PlaneFit", "depth_scale_from_table", "fit_support_plane", "table_corrected_depth"]
 
 
 @dataclass(frozen=True)
@@ -221,3 +222,11 @@ def depth_scale_from_table(
         return 1.0
     scale = float(plane.height(T[:3, 3])) / camera_height_m
     return scale if abs(scale - 1.0) <= max_scale_error else 1.0
+
+
+def table_corrected_depth(depth_m: np.ndarray, intrinsics: np.ndarray, cam_to_world: np.ndarray,
+                          table_height_m: float = 0.0, background: np.ndarray | None = None) -> np.ndarray:
+    """``depth_m`` (H, W) [m] divided by its :func:`depth_scale_from_table` factor (same dtype
+    for float32 input); the arguments are those of that function."""
+    scale = depth_scale_from_table(depth_m, intrinsics, cam_to_world, table_height_m, background)
+    return depth_m / np.float32(scale)

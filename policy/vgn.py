@@ -48,7 +48,7 @@ from zerograsp_env.hand import MAX_OPENING_M
 from zerograsp_env.policies import PolicyOutput
 from zerograsp_env.reachability import ReachabilityChecker
 
-from .support_plane import depth_scale_from_table
+from .support_plane import table_corrected_depth
 from .vgn_network import RESOLUTION, VGNNetwork, load_vgn, resolve_weights_path
 
 __all__ = [
@@ -310,7 +310,7 @@ class VGNPolicy:
         K = np.asarray(obs["intrinsics"], dtype=np.float64)
         cam_to_world = np.asarray(obs["cam_to_world"], dtype=np.float64)
         if cfg.table_depth_scale:
-            depth = depth / np.float32(depth_scale_from_table(depth, K, cam_to_world, 0.0))
+            depth = table_corrected_depth(depth, K, cam_to_world, 0.0)
         tsdf = workspace_tsdf(depth, K, cam_to_world, T_ws)
         t1 = time.perf_counter()
         with torch.no_grad():

@@ -72,7 +72,7 @@ from .grasp_nms import RankedGrasps
 from .memory import RepeatMemory
 from .observation import scene_from_arrays
 from .perception import voxel_downsample
-from .support_plane import depth_scale_from_table
+from .support_plane import table_corrected_depth
 from .zerograsp_config import COLLISION_MODES, MASK_SOURCES, ZeroGraspConfig
 
 __all__ = [
@@ -251,10 +251,11 @@ class ZeroGraspPolicy:
         timings, counts = {}, {}
         if cfg.table_depth_scale:
             background = np.asarray(masks) == 0 if masks is not None and np.shape(masks) == depth.shape else None
-            depth = depth / np.float32(depth_scale_from_table(depth, K, T, cfg.table_height_m, background))
-        timings["depth_scale_s"] = time.perf_counter() - t0
+            depth = table_corrected_depth(depth, K, T, cfg.table_height_m, background)
+        t1 = time.perf_counter()
+        timings["depth_scale_s"] = t1 - t0
         seg = self._masks(rgb, depth, K, T, masks)
-        timings["masks_s"] = time.perf_counter() - t0 - timings["depth_scale_s"]
+        timings["masks_s"] = time.perf_counter() - t1
         key = zlib.crc32(depth.tobytes())
         rng = np.random.default_rng([self._seed, key])
         scene = scene_from_arrays(rgb, depth, seg, K, cfg.max_points_per_object, cfg.min_object_pixels, rng)

@@ -205,16 +205,17 @@ def sample_box_surface():
 
 
 @pytest.fixture()
-def first_argument_spy(monkeypatch):
-    """``spy(module, name) -> list``: wraps ``module.name`` so that every call appends a copy
-    of its first argument (e.g. the depth map a policy stage is given) to the returned list."""
+def argument_spy(monkeypatch):
+    """``spy(module, name, position=0) -> list``: wraps ``module.name`` so that every call
+    appends a copy of its positional argument ``position`` (e.g. the depth map a policy stage
+    is given) to the returned list."""
 
-    def install(module, name):
+    def install(module, name, position=0):
         seen, original = [], getattr(module, name)
 
-        def spy(first, *args, **kwargs):
-            seen.append(np.array(first))
-            return original(first, *args, **kwargs)
+        def spy(*args, **kwargs):
+            seen.append(np.array(args[position]))
+            return original(*args, **kwargs)
 
         monkeypatch.setattr(module, name, spy)
         return seen

@@ -149,11 +149,11 @@ def test_picks_a_box_closed_loop(box_dir):
 
 
 @pytest.mark.parametrize("correct", [True, False])
-def test_a_depth_scale_error_is_removed_on_the_table(scenes, first_argument_spy, correct):
+def test_a_depth_scale_error_is_removed_on_the_table(scenes, argument_spy, correct):
     """The policy divides the depth by its global scale error, measured on the table (z = 0)."""
     import policy.geometric as geometric
 
-    seen = first_argument_spy(geometric, "depth_view")
+    seen = argument_spy(geometric, "depth_view")
     obs = dict(scenes[0][0])
     obs["depth"] = (obs["depth"] * 0.97).astype(np.float32)
     GeometricPolicy(GeometricConfig(table_depth_scale=correct)).act(obs)

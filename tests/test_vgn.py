@@ -287,7 +287,7 @@ def test_the_policy_grasps_an_object_top_down_in_a_rendered_scene(monkeypatch):
 
 
 @pytest.mark.parametrize("correct", [True, False])
-def test_vgn_table_scale_fuses_the_corrected_depth(first_argument_spy, correct):
+def test_vgn_table_scale_fuses_the_corrected_depth(argument_spy, correct):
     """``vgn-table-scale`` divides the depth by its scale error on the table before the TSDF;
     ``vgn`` (the published pipeline) fuses it as measured."""
     import gymnasium as gym
@@ -299,7 +299,7 @@ def test_vgn_table_scale_fuses_the_corrected_depth(first_argument_spy, correct):
         obs, _ = env.reset(seed=0)
     finally:
         env.close()
-    seen = first_argument_spy(vgn, "workspace_tsdf")
+    seen = argument_spy(vgn, "workspace_tsdf")
     policy = VGNPolicy(config=vgn.VGNConfig(table_depth_scale=correct), network=VGNNetwork())
     policy.act({**obs, "depth": (obs["depth"] * 1.03).astype(np.float32)})
     valid = obs["depth"] > 0

@@ -416,18 +416,11 @@ def test_observed_obstacles_are_the_object_and_raised_pixels_of_the_depth_map(st
 
 
 @pytest.mark.parametrize("correct", [True, False])
-def test_a_depth_scale_error_is_removed_on_the_table_before_the_network(stub_policy, monkeypatch, correct):
+def test_a_depth_scale_error_is_removed_on_the_table_before_the_network(stub_policy, argument_spy, correct):
     """GIGA's dex noise scales the whole depth map; the policy measures the factor on the table."""
     import policy.zerograsp as zg
 
-    seen = []
-
-    def spy(rgb, depth, *args):
-        seen.append(np.array(depth))
-        return scene_from_arrays(rgb, depth, *args)
-
-    scene_from_arrays = zg.scene_from_arrays
-    monkeypatch.setattr(zg, "scene_from_arrays", spy)
+    seen = argument_spy(zg, "scene_from_arrays", position=1)  # (rgb, depth, ...)
     obs = _obs()
     scaled = (obs["depth"] * 1.03).astype(np.float32)
     stub_policy(table_depth_scale=correct).predict(obs["rgb"], scaled, K, T_CAM, obs["segmentation"])

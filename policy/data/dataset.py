@@ -28,7 +28,7 @@ from torch.utils.data import Dataset
 from zerograsp_env.camera import depth_to_points_camera, transform_points
 from zerograsp_env.errors import ZeroGraspError
 
-from ..support_plane import depth_scale_from_table
+from ..support_plane import table_corrected_depth
 from .object_store import load_object_record
 from .shards import Manifest, read_npz
 
@@ -133,7 +133,7 @@ class GraspSceneDataset(Dataset):
         depth = view["depth_noisy"] if self.noisy_depth else view["depth"]
         seg = view["segmentation"]
         if self.noisy_depth and self.table_depth_scale:
-            depth = depth / np.float32(depth_scale_from_table(depth, K, cam_to_world, 0.0, seg == 0))
+            depth = table_corrected_depth(depth, K, cam_to_world, 0.0, seg == 0)
         objects = []
         for k, oid in enumerate(scene["object_ids"]):
             mask = (seg == k + 1) & (depth > 0)
