@@ -190,6 +190,19 @@ def test_env_scenes_are_deterministic(env_result):
             f: v[name] for f, v in env_result["per_family"].items()}
 
 
+def test_env_scenes_correct_the_depth_scale_on_the_table():
+    # dex noise scales the whole depth map (std 3.2 %, about 2 cm here): with the table's
+    # correction, as the zerograsp policy has it, the observed points lie closer to the truth
+    weights = {"zerograsp": recon.default_models()["zerograsp"]}
+    runs = {on: recon.evaluate_env_reconstruction("pile", None, rounds=3, weights=weights, depth_noise=True,
+                                                  table_depth_scale=on, progress=False) for on in (True, False)}
+    assert runs[True]["table_depth_scale"] is True and runs[False]["table_depth_scale"] is False
+    observed = {on: r["observed_points_only"] for on, r in runs.items()}
+    assert observed[True]["objects"] == observed[False]["objects"] > 0
+    assert observed[True]["chamfer_mm"] < observed[False]["chamfer_mm"] - 1.0, observed
+    assert observed[True]["f1"] > observed[False]["f1"], observed
+
+
 def test_env_ground_truth_lies_under_the_observed_points():
     # a wrong frame (world instead of camera, cam_to_world instead of its inverse) puts them cm apart
     dists = _observed_to_truth_mm("pile", None, rounds=2)

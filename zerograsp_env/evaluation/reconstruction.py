@@ -64,6 +64,9 @@ class ReconstructionConfig:
         rounds: Env mode: scenes to evaluate (one reset each).
         seed: Env mode: round r resets the env with seed * 1000000 + r (as zerograsp-clutter-removal).
         depth_noise: Env mode: GIGA's "dex" depth noise in the observations (as the benchmark).
+        table_depth_scale: Env mode: divide the depth by its global scale error, measured on the
+            table (:func:`policy.support_plane.table_corrected_depth`), before anything reads it,
+            as the ``zerograsp`` policy does.
     """
 
     data: str | None = None
@@ -75,6 +78,7 @@ class ReconstructionConfig:
     rounds: int = 50
     seed: int = 0
     depth_noise: bool = True
+    table_depth_scale: bool = True
 
     def __post_init__(self) -> None:
         from zerograsp_env.clutter_removal_v0 import SCENES
@@ -318,7 +322,7 @@ def env_object_ground_truth(env, obs: dict, scene: dict, rng: np.random.Generato
 
 def evaluate_env_reconstruction(scene: str, object_dir: str | None, rounds: int = 50, seed: int = 0,
                                 weights: str | dict[str, str] | None = None, depth_noise: bool = True,
-                                progress: bool = True) -> dict:
+                                table_depth_scale: bool = True, progress: bool = True) -> dict:
     """Metrics of one or several networks and of the observed points, per object (env scenes).
 
     One ``ZeroGraspClutterRemoval-v0`` env is made; round ``r`` resets it with
@@ -336,18 +340,22 @@ def evaluate_env_reconstruction(scene: str, object_dir: str | None, rounds: int 
         weights: A weights file (reported as ``zerograsp``), ``{name: file}``, or None for
             :func:`default_models`.
         depth_noise: GIGA's "dex" depth noise in the observations.
+        table_depth_scale: Divide the observed depth by its scale error measured on the table
+            (the ``zerograsp`` policy's default; the env's segmentation gives the background),
+            so that the networks and "observed points only" see what the policy sees.
         progress: A progress bar over the rounds.
 
     Returns:
         As :func:`evaluate_reconstruction` (``methods``, each summary under its name,
         ``per_family`` grouped by object name, ``paired`` with the rounds resampled, metrics in
         the camera frame: CD [mm], F1 at 1 cm, NC), with ``scene``, ``object_dir``, ``rounds``, ``seed``, ``depth_noise``,
-        ``items`` (rounds) and ``weights`` in place of ``split``.
+        ``table_depth_scale``, ``items`` (rounds) and ``weights`` in place of ``split``.
     """
     import gymnasium as gym
     from tqdm import tqdm
 
     from policy.observation import scene_from_observation
+    from policy.support_plane import table_corrected_depth
 
     from .clutter_removal import round_seed
 
@@ -359,6 +367,9 @@ def evaluate_env_reconstruction(scene: str, object_dir: str | None, rounds: int 
         for r in tqdm(range(rounds), desc=f"reconstruction {scene}", disable=not progress):
             rs = round_seed(seed, r)
             obs, _ = env.reset(seed=rs)
+            if table_depth_scale:
+                obs = {**obs, "depth": table_corrected_depth(obs["depth"], obs["intrinsics"], obs["cam_to_world"],
+                                                             0.0, obs["segmentation"] == 0)}
             net_scene = scene_from_observation(obs)
             if not net_scene["objects"]:
                 continue
@@ -371,7 +382,8 @@ def evaluate_env_reconstruction(scene: str, object_dir: str | None, rounds: int 
         env.close()
     res = scores.result()
     return {"scene": scene, "object_dir": object_dir, "rounds": rounds, "seed": seed, "depth_noise": depth_noise,
-            "items": rounds, "weights": weights, "methods": res.pop("methods"), **res}
+            "table_depth_scale": table_depth_scale, "items": rounds, "weights": weights,
+            "methods": res.pop("methods"), **res}
 
 
 def _difference(d: dict | None) -> str:
@@ -481,7 +493,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.figure:
             raise ZeroGraspError("--figure draws dataset objects: it needs --data")
         res = evaluate_env_reconstruction(cfg.scene, cfg.object_dir, cfg.rounds, cfg.seed, weights,
-                                          depth_noise=cfg.depth_noise, progress=not args.quiet)
+                                          depth_noise=cfg.depth_noise, table_depth_scale=cfg.table_depth_scale,
+                                          progress=not args.quiet)
     else:
         res = evaluate_reconstruction(cfg.data, cfg.split, weights, cfg.max_items, progress=not args.quiet)
     table = markdown_table(res)
