@@ -84,7 +84,8 @@ _HAND = HandGeometry()
 @dataclass
 class _Ranking:
     """What :meth:`GeometricPolicy._rank` found: the collision-free candidates and the rest
-    :meth:`GeometricPolicy.act` reports (``t0``: perf_counter at the start [s])."""
+    :meth:`GeometricPolicy.act` reports (``t0``: perf_counter at the start [s]; ``depth_m``: the
+    (H, W) depth [m] it read, after the table depth-scale correction)."""
 
     t0: float
     survivors: list[tuple[Grasp, int]]
@@ -95,6 +96,7 @@ class _Ranking:
     object_labels: list[int]
     seg: np.ndarray
     qpos: np.ndarray
+    depth_m: np.ndarray
 
 
 class GeometricPolicy:
@@ -156,7 +158,7 @@ class GeometricPolicy:
 
         fallback = chosen is None
         if fallback:
-            chosen = fallback_grasp(obs, ranked.seg)
+            chosen = fallback_grasp({**obs, "depth": ranked.depth_m}, ranked.seg)  # the corrected depth
         if chosen is not None:
             self._memory.remember(chosen)
         timings["total_s"] = time.perf_counter() - ranked.t0
@@ -256,7 +258,7 @@ class GeometricPolicy:
         t2 = time.perf_counter()
         survivors = self._collision_filter(pool, obstacles, view, rejected, counts)
         timings["collision_s"] = time.perf_counter() - t2
-        return _Ranking(t0, survivors, obstacles, rejected, counts, timings, [o[0] for o in objects], seg, qpos)
+        return _Ranking(t0, survivors, obstacles, rejected, counts, timings, [o[0] for o in objects], seg, qpos, depth)
 
     # -------------------------------------------------------------- candidates
     def _object_candidates(self, lab, pts, nrm, view: DepthView, rng, rejected, counts) -> dict | None:

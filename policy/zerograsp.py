@@ -121,6 +121,8 @@ class ZeroGraspPrediction:
         reconstructions: Per object ``{"label", "points_world_m" (M, 3), "normals_world" (M, 3),
             "observed_world_m" (P, 3)}``.
         masks: (H, W) int32 instance labels used (0 = background).
+        depth_m: (H, W) float32 depth [m] the policy read: the observed depth divided by its
+            table-measured scale error (``table_depth_scale``), else as observed.
         decoded: Grasps before refinement (for display), best first.
         refined: Grasps after refinement, before collision checks (for display).
         rejected: ``[(grasp, reason), ...]``: empty, too_wide, collision, ... (of the candidates
@@ -135,6 +137,7 @@ class ZeroGraspPrediction:
     object_labels: np.ndarray
     reconstructions: list[dict]
     masks: np.ndarray
+    depth_m: np.ndarray
     decoded: list[Grasp] = field(default_factory=list)
     refined: list[Grasp] = field(default_factory=list)
     rejected: list[tuple[Grasp, str]] = field(default_factory=list)
@@ -261,7 +264,7 @@ class ZeroGraspPolicy:
         scene = scene_from_arrays(rgb, depth, seg, K, cfg.max_points_per_object, cfg.min_object_pixels, rng)
         counts["objects"] = len(scene["objects"])
         empty = ZeroGraspPrediction(RankedGrasps(GraspCandidates.concatenate([]), None, cfg.max_ranked),
-                                    np.zeros(0, np.int64), [], seg, timings=timings, counts=counts)
+                                    np.zeros(0, np.int64), [], seg, depth, timings=timings, counts=counts)
         if not scene["objects"]:
             timings["total_s"] = time.perf_counter() - t0
             return empty
@@ -378,7 +381,7 @@ class ZeroGraspPolicy:
         ranking = RankedGrasps(cand, finish, cfg.max_ranked, cfg.nms_translation_m, cfg.nms_rotation_deg)
         timings["total_s"] = time.perf_counter() - t0
         return ZeroGraspPrediction(
-            ranking=ranking, object_labels=labels, reconstructions=recons, masks=seg, decoded=decoded_out,
+            ranking=ranking, object_labels=labels, reconstructions=recons, masks=seg, depth_m=depth, decoded=decoded_out,
             refined=refined_out, rejected=rejected, timings=timings, counts=counts,
             twin_free=None if cfg.collision == "none" else twin_free,
         )
@@ -418,7 +421,7 @@ class ZeroGraspPolicy:
         pred.timings["ik_s"] = elapsed_s - (checking_s - checking_s_before)
         fallback = chosen is None
         if fallback:
-            chosen = fallback_grasp(obs, pred.masks)
+            chosen = fallback_grasp({**obs, "depth": pred.depth_m}, pred.masks)  # the corrected depth
         if chosen is not None:
             self._memory.remember(chosen)
         pred.counts["ik_unreachable"] = len(unreachable)

@@ -113,8 +113,9 @@ def test_repeat_settings_reach_the_memory():
 
 def test_fallback_is_the_shared_fallback_grasp(scenes):
     obs, _ = scenes[0]
-    # Nothing fits a 1 mm opening: zerograsp_env.policies.fallback_grasp, exactly.
-    out = GeometricPolicy(GeometricConfig(max_object_width_m=0.001)).act(obs)
+    # Nothing fits a 1 mm opening: zerograsp_env.policies.fallback_grasp, exactly (on the
+    # uncorrected depth; the corrected one: test_the_fallback_grasp_reads_the_corrected_depth).
+    out = GeometricPolicy(GeometricConfig(max_object_width_m=0.001, table_depth_scale=False)).act(obs)
     assert out.debug["fallback"] and out.debug["target_label"] is None
     expected = fallback_grasp(obs)
     np.testing.assert_array_equal(out.grasp.to_action(), expected.to_action())
@@ -160,3 +161,15 @@ def test_a_depth_scale_error_is_removed_on_the_table(scenes, argument_spy, corre
     valid = scenes[0][0]["depth"] > 0
     error_m = np.abs(seen[0] - scenes[0][0]["depth"])[valid].max()
     assert (error_m < 2e-3) if correct else (error_m > 0.01)
+
+
+def test_the_fallback_grasp_reads_the_corrected_depth(scenes):
+    # nothing fits a 1 mm opening: the fallback, placed on the scale-corrected depth map
+    obs = dict(scenes[0][0])
+    obs["depth"] = (obs["depth"] * 0.97).astype(np.float32)  # about 1.5 cm nearer the camera
+    out = GeometricPolicy(GeometricConfig(max_object_width_m=0.001)).act(obs)
+    assert out.debug["fallback"]
+    on_true = fallback_grasp(scenes[0][0]).position_world_m
+    on_scaled = fallback_grasp(obs).position_world_m
+    assert np.linalg.norm(on_scaled - on_true) > 0.01
+    assert np.linalg.norm(out.grasp.position_world_m - on_true) < 2e-3

@@ -415,6 +415,18 @@ def test_observed_obstacles_are_the_object_and_raised_pixels_of_the_depth_map(st
         observed_obstacle_points(depth, labels, K, T_CAM, 0.01, 0)
 
 
+def test_the_fallback_grasp_reads_the_corrected_depth(stub_policy):
+    from zerograsp_env.policies import fallback_grasp
+
+    obs = _obs()
+    scaled = dict(obs, depth=(obs["depth"] * 1.03).astype(np.float32))  # about 1.5 cm farther
+    out = stub_policy(min_score=2.0).act(scaled)  # no grasp scores 2: the fallback
+    assert out.debug["fallback"]
+    on_true, on_scaled = fallback_grasp(obs).position_world_m, fallback_grasp(scaled).position_world_m
+    assert np.linalg.norm(on_scaled - on_true) > 0.01
+    assert np.linalg.norm(out.grasp.position_world_m - on_true) < 2e-3
+
+
 @pytest.mark.parametrize("correct", [True, False])
 def test_a_depth_scale_error_is_removed_on_the_table_before_the_network(stub_policy, argument_spy, correct):
     """GIGA's dex noise scales the whole depth map; the policy measures the factor on the table."""
