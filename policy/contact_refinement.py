@@ -60,6 +60,9 @@ class ContactRefinementConfig:
             give its extent there; the TCP moves to the middle of it before the contacts are
             found, so that the pads close across a round object's axis, not off it.
         side_window_m: Half-width along z of the window that measures that extent.
+        max_align_rad: With normals, the largest turn [rad] of a grasp about its approach that
+            brings the closing direction onto the contacts' median normals (0 = off; see
+            :attr:`RefinedGrasps.rotations`).
         hand: Finger geometry (height of the slab, pad length).
     """
 
@@ -72,6 +75,7 @@ class ContactRefinementConfig:
     min_quality: float = 0.5
     max_side_shift_m: float = 0.02
     side_window_m: float = 0.05
+    max_align_rad: float = 0.0
     hand: HandGeometry = field(default_factory=HandGeometry)
 
 
@@ -88,6 +92,10 @@ class RefinedGrasps:
         points_in_slab: (G,) object points in the closing slab.
         quality: (G,) contact quality in [-1, 1] (nan without normals or contacts).
         reason: (G,) object array: "" (valid), "empty", "too_wide" or "not_antipodal".
+        rotations: (G, 3, 3) gripper frames: the input ones, or with ``max_align_rad`` and
+            normals, each turned about its approach x by the angle (clamped) that takes the
+            closing axis y onto the contacts' median normals in the y-z plane. The other
+            fields describe the input frames: refine again with these to re-measure.
     """
 
     positions_m: np.ndarray
@@ -98,6 +106,7 @@ class RefinedGrasps:
     points_in_slab: np.ndarray
     quality: np.ndarray
     reason: np.ndarray
+    rotations: np.ndarray
 
     @property
     def valid(self) -> np.ndarray:
@@ -183,7 +192,7 @@ def refine_grasps(
     if len(idx) != G or (G and (idx.min() < 0 or idx.max() >= len(clouds))):
         raise ValueError(f"object_index: expected {G} indices in [0, {len(clouds)}), found {np.shape(object_index)}")
     cfg, hand = config, config.hand
-    out_P, out_W = P.copy(), W.copy()
+    out_P, out_W, out_R = P.copy(), W.copy(), R.copy()
     span = np.full(G, np.nan)
     dshift, cshift = np.zeros(G), np.zeros(G)
     n_slab = np.zeros(G, dtype=np.int64)
@@ -225,6 +234,14 @@ def refine_grasps(
                 left_q = masked_row_median(ny, in_l)
                 right_q = masked_row_median(-ny, in_r)
                 quality[sel] = np.minimum(left_q, right_q)
+                if cfg.max_align_rad > 0:  # the angle of each contact's normal from +-y, about x
+                    nz = Rg[:, :, 2] @ normals[k].T
+                    turn = 0.5 * (np.arctan2(masked_row_median(nz, in_l), left_q)
+                                  + np.arctan2(-masked_row_median(nz, in_r), right_q))
+                    turn = np.clip(np.nan_to_num(turn), -cfg.max_align_rad, cfg.max_align_rad)
+                    c, s_ = np.cos(turn)[:, None], np.sin(turn)[:, None]
+                    out_R[sel, :, 1] = c * Rg[:, :, 1] + s_ * Rg[:, :, 2]
+                    out_R[sel, :, 2] = c * Rg[:, :, 2] - s_ * Rg[:, :, 1]
             s = y_left - y_right
             centre = 0.5 * (y_left + y_right)
             gap = 0.5 * (W[sel] - s)  # dW after re-centring (equal on both sides)
@@ -233,4 +250,4 @@ def refine_grasps(
             out_P[sel] = P[sel] + centre[:, None] * Rg[:, :, 1] + shift[:, None] * Rg[:, :, 0] + side[:, None] * Rg[:, :, 2]
             out_W[sel], span[sel], dshift[sel], cshift[sel] = width, s, shift, centre
             reason[sel] = np.where(s > cfg.max_span_m, "too_wide", np.where(quality[sel] < cfg.min_quality, "not_antipodal", ""))
-    return RefinedGrasps(out_P, out_W, span, dshift, cshift, n_slab, quality, reason)
+    return RefinedGrasps(out_P, out_W, span, dshift, cshift, n_slab, quality, reason, out_R)

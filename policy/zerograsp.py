@@ -304,9 +304,12 @@ class ZeroGraspPolicy:
 
         # ---- contact refinement
         if cfg.refine and len(cand):
-            ref = refine_grasps(cand.positions_m, cand.rotations, cand.widths_m,
-                                [r["points_world_m"] for r in recons], cand.object_index, cfg.refinement,
-                                object_normals=[r["normals_world"] for r in recons] if cfg.contact_quality else None)
+            clouds, normals = [r["points_world_m"] for r in recons], [r["normals_world"] for r in recons]
+            if cfg.refinement.max_align_rad > 0:  # closing axes onto the contacts' normals, then measure
+                cand.rotations = refine_grasps(cand.positions_m, cand.rotations, cand.widths_m, clouds,
+                                               cand.object_index, cfg.refinement, object_normals=normals).rotations
+            ref = refine_grasps(cand.positions_m, cand.rotations, cand.widths_m, clouds, cand.object_index,
+                                cfg.refinement, object_normals=normals if cfg.contact_quality else None)
             cand.positions_m, cand.widths_m = ref.positions_m, ref.widths_m
             if cfg.contact_quality:
                 cand.scores = cand.scores * np.clip(np.nan_to_num(ref.quality, nan=0.0), 0.0, 1.0)

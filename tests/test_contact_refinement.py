@@ -88,6 +88,31 @@ def test_contact_quality_from_normals(sample_box_surface):
     assert np.isnan(out.quality[0])
 
 
+@pytest.mark.parametrize("turn_deg, limit_deg", [(20, 35), (-15, 35), (30, 10)])
+def test_alignment_turns_the_closing_axis_onto_the_faces(turn_deg, limit_deg, sample_box_surface):
+    # a 3 cm thick box turned about the approach: the closing axis turns with it (up to the
+    # limit), and a second refinement in the turned frame finds parallel faces and the true span
+    lo, hi = np.array([0.0, -0.015, -0.02]), np.array([0.01, 0.015, 0.02])
+    local = sample_box_surface(lo, hi)
+    Rx = Rotation.from_euler("x", turn_deg, degrees=True).as_matrix()
+    pts, nrm = _in_world(local @ Rx.T), (_box_normals(local, lo, hi) @ Rx.T) @ R.T
+    cfg = ContactRefinementConfig(max_align_rad=np.radians(limit_deg))
+    out = refine_grasps(P[None], R[None], [0.07], pts, config=cfg, object_normals=nrm)
+    turned = out.rotations[0]
+    np.testing.assert_allclose(turned.T @ turned, np.eye(3), atol=1e-9)
+    np.testing.assert_allclose(turned[:, 0], R[:, 0], atol=1e-9)  # the approach stays
+    expected = np.clip(turn_deg, -limit_deg, limit_deg)
+    got = np.degrees(np.arctan2(turned[:, 1] @ R[:, 2], turned[:, 1] @ R[:, 1]))
+    assert got == pytest.approx(expected, abs=1.0)
+    again = refine_grasps(out.positions_m, out.rotations, [0.07], pts, object_normals=nrm)
+    if abs(turn_deg) <= limit_deg:
+        assert again.quality[0] == pytest.approx(1.0, abs=0.01)
+        assert again.contact_span_m[0] == pytest.approx(0.03, abs=1.5e-3)
+    # off by default, and without normals
+    for kwargs in ({"object_normals": nrm}, {"config": cfg}):
+        np.testing.assert_array_equal(refine_grasps(P[None], R[None], [0.07], pts, **kwargs).rotations[0], R)
+
+
 def test_side_shift_centres_the_pads_on_a_round_object(rng):
     """A cylinder of radius 3 cm whose axis runs along the approach, 20 mm off the TCP along the
     pads' normal z: without the side shift the fingers (22 mm high) close on a chord, on contacts
