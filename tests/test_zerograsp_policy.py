@@ -187,6 +187,22 @@ def test_ablations_change_the_pipeline(stub_policy):
     assert no_refine.grasps[0].width_m == pytest.approx(0.04)  # the predicted span, unrefined
 
 
+@pytest.mark.parametrize("align", [False, True])
+def test_alignment_turns_the_closing_axis_onto_the_box_faces(stub_policy, monkeypatch, align):
+    from policy.contact_refinement import ContactRefinementConfig
+
+    turned = [np.sin(np.radians(15)), np.cos(np.radians(15)), 0.0]  # 15 deg off box A's faces
+    monkeypatch.setitem(GRASPS, "good", _grasp_point([0.5, 0.0, 0.03], DOWN, turned, 0.04, 0.90))
+    obs = _obs()
+    cfg = ContactRefinementConfig(max_align_rad=np.radians(20) if align else 0.0)
+    pred = stub_policy(num_shape_samples=0, refinement=cfg).predict(obs["rgb"], obs["depth"], K, T_CAM,
+                                                                   obs["segmentation"])
+    g = pred.grasps[0]
+    assert g.approach_world @ DOWN == pytest.approx(1.0)
+    off_deg = np.degrees(np.arccos(min(1.0, abs(g.closing_world @ [0.0, 1.0, 0.0]))))
+    assert off_deg == (pytest.approx(0.0, abs=1.0) if align else pytest.approx(15.0, abs=1.0))
+
+
 def test_shape_samples_lower_the_score_of_unstable_grasps(stub_policy):
     obs = _obs()
     pred = stub_policy(num_shape_samples=2, stability_weight=0.5).predict(obs["rgb"], obs["depth"], K, T_CAM, obs["segmentation"])
