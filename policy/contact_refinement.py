@@ -21,6 +21,11 @@ within ``max_depth_shift`` of the pads) are the candidates for contact:
 * depth: the TCP moves along x to the mean approach coordinate of the two contacts, so that
   both contacts lie on the pads (``Z(c)`` of the paper, for the Panda's short pads), by at most
   ``max_depth_shift_m``;
+* alignment (not in the paper; ``max_align_rad``, with normals): the grasp turns about its
+  approach, by at most 20 deg, so that its closing axis meets the two contacts' median
+  normals; :attr:`RefinedGrasps.rotations` holds the turned frames, and a second refinement
+  in them measures width, depth and quality again (:class:`policy.zerograsp.ZeroGraspPolicy`
+  does both);
 * contact quality (when the reconstruction's normals are given): the force-closure measure of
   the dataset's labels, ``q = min(n_L . y, -n_R . y)`` with the median outward normals of the
   two contact bands; a grasp whose ``q`` is below ``min_quality`` is ``not_antipodal``.
@@ -62,7 +67,9 @@ class ContactRefinementConfig:
         side_window_m: Half-width along z of the window that measures that extent.
         max_align_rad: With normals, the largest turn [rad] of a grasp about its approach that
             brings the closing direction onto the contacts' median normals (0 = off; see
-            :attr:`RefinedGrasps.rotations`).
+            :attr:`RefinedGrasps.rotations`). 20 deg: on the dev rounds of 2026-12-25 it cleared
+            more objects than none (DR +1.9 / +3.4 points, packed / pile) at a level GSR; 35 deg
+            cleared fewer than 20.
         hand: Finger geometry (height of the slab, pad length).
     """
 
@@ -75,7 +82,7 @@ class ContactRefinementConfig:
     min_quality: float = 0.5
     max_side_shift_m: float = 0.02
     side_window_m: float = 0.05
-    max_align_rad: float = 0.0
+    max_align_rad: float = 0.35
     hand: HandGeometry = field(default_factory=HandGeometry)
 
 

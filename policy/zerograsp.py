@@ -13,7 +13,9 @@ in; ranked grasps and per-object reconstructions out; nothing else is read):
    with ``num_shape_samples`` also that many shapes with z sampled from the prior;
 3. **decoding**: the best ``grasps_per_object`` grasps per object by graspness x quality
    (:mod:`policy.grasp_decoding`);
-4. **contact refinement** of width and depth on the object's reconstruction, then
+4. **contact refinement** of width and depth on the object's reconstruction (first the
+   closing axis turned, by at most 20 deg about the approach, onto the contacts' normals:
+   ``refinement.max_align_rad``), then
    ``extra_depth_m`` deeper along the approach, and the contacts' force-closure quality from
    the reconstructed normals, which multiplies the score (below ``refinement.min_quality``:
    rejected) (:mod:`policy.contact_refinement`; all off in ``zerograsp-no-refine``);

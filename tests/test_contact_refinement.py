@@ -108,8 +108,8 @@ def test_alignment_turns_the_closing_axis_onto_the_faces(turn_deg, limit_deg, sa
     if abs(turn_deg) <= limit_deg:
         assert again.quality[0] == pytest.approx(1.0, abs=0.01)
         assert again.contact_span_m[0] == pytest.approx(0.03, abs=1.5e-3)
-    # off by default, and without normals
-    for kwargs in ({"object_normals": nrm}, {"config": cfg}):
+    # off with max_align_rad = 0, and without normals
+    for kwargs in ({"object_normals": nrm, "config": ContactRefinementConfig(max_align_rad=0.0)}, {"config": cfg}):
         np.testing.assert_array_equal(refine_grasps(P[None], R[None], [0.07], pts, **kwargs).rotations[0], R)
 
 
