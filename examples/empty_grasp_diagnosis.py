@@ -8,7 +8,11 @@ check against). An empty grasp with no true sample of its object between the pad
 perception miss (the grasp was placed on a surface the policy believed in); one with many is a
 physical failure (the pads caught an edge, the object was pushed out). For policies that report
 their reconstructions (``zerograsp``) it also counts the policy's own reconstructed points of the
-target between the pads. Run::
+target between the pads, and the force-closure quality of the TRUE contacts (``true_quality``:
+``min(n_L . y, -n_R . y)`` with the median true normals of the two contact bands, as
+:mod:`policy.contact_refinement` measures it on the reconstruction); on 40 packed dev rounds
+(2026-12-25) grasps with ``true_quality >= 0.95`` succeeded 98 % of the time and the others 77 %,
+which led to the closing-axis alignment of the contact refinement. Run::
 
     python examples/empty_grasp_diagnosis.py --policy zerograsp --scene pile \\
         --object-dir DIR/clutter-objects/pile/train --seed 9 --rounds 40 --json pile9.json
@@ -30,7 +34,7 @@ import trimesh
 import zerograsp_env  # noqa: F401  (registers the envs)
 from zerograsp_env.evaluation.clutter_removal import round_seed
 from zerograsp_env.grasp import Grasp
-from zerograsp_env.hand import check_grasps
+from zerograsp_env.hand import HandGeometry, check_grasps
 from zerograsp_env.policies import decide, is_privileged, make_policy
 
 #: True-surface samples per object.
@@ -44,15 +48,31 @@ def _between(grasp: Grasp, points_world_m: np.ndarray) -> int:
     return int(res.points_between_fingers[0])
 
 
+def _true_quality(grasp: Grasp, points_world_m: np.ndarray, normals_world: np.ndarray, band_m: float = 0.003) -> float | None:
+    """``min(n_L . y, -n_R . y)`` of the true surface at the contacts of ``grasp`` (points and
+    outward unit normals (N, 3), world frame): the median normals of the points within
+    ``band_m`` of the extremes along the closing axis y, inside the pads' slab; None if empty."""
+    hand = HandGeometry()
+    q = (points_world_m - grasp.position_world_m) @ grasp.rotation_world  # gripper frame
+    slab = ((np.abs(q[:, 0] - hand.pad_centre_m) <= hand.pad_half_length_m) & (np.abs(q[:, 2]) <= hand.pad_height_m / 2)
+            & (np.abs(q[:, 1]) < grasp.width_m / 2))
+    if slab.sum() < 2:
+        return None
+    ny = normals_world @ grasp.rotation_world[:, 1]
+    left, right = slab & (q[:, 1] >= q[slab, 1].max() - band_m), slab & (q[:, 1] <= q[slab, 1].min() + band_m)
+    return float(min(np.median(ny[left]), np.median(-ny[right])))
+
+
 def diagnose(policy_name: str, scene: str, object_dir: str | None, seed: int, rounds: int) -> list[dict]:
     """One row per executed grasp: ``round``, ``object`` (the env's attribution), ``success``,
     ``reason`` (failure reason or None), ``true_between`` (true samples of that object between the
     pads), ``most_between`` / ``most_between_object`` (the object with the most), ``width_m``,
-    ``z_m`` (TCP height), ``score`` and, where the policy reports reconstructions,
-    ``recon_between`` (its reconstructed points of its target between the pads)."""
+    ``z_m`` (TCP height), ``score``, ``true_quality`` (:func:`_true_quality` of that object) and,
+    where the policy reports reconstructions, ``recon_between`` (its reconstructed points of its
+    target between the pads)."""
     env = gym.make("ZeroGraspClutterRemoval-v0", scene=scene, object_dir=object_dir, robot="hand")
     policy = make_policy(policy_name)
-    surfaces: dict[str, np.ndarray] = {}
+    surfaces: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # object-frame points and normals
     rows: list[dict] = []
     try:
         for r in range(rounds):
@@ -64,13 +84,18 @@ def diagnose(policy_name: str, scene: str, object_dir: str | None, seed: int, ro
                 truth = env.unwrapped.privileged_objects()
                 d = decide(policy, obs, truth if is_privileged(policy) else None)
                 grasp = None if d.error or not np.all(np.isfinite(d.action)) else Grasp.from_action(d.action)
-                counts, recon = {}, None
+                counts, quality, recon = {}, {}, None
                 if grasp is not None:
                     for o in truth:
                         if o.name not in surfaces:
                             mesh = trimesh.Trimesh(o.asset.vertices_m, o.asset.faces, process=False)
-                            surfaces[o.name] = trimesh.sample.sample_surface_even(mesh, SURFACE_SAMPLES, seed=0)[0]
-                        counts[o.name] = _between(grasp, trimesh.transform_points(surfaces[o.name], o.T_world_object))
+                            pts, faces = trimesh.sample.sample_surface_even(mesh, SURFACE_SAMPLES, seed=0)
+                            surfaces[o.name] = (pts, mesh.face_normals[faces])
+                        pts, nrm = surfaces[o.name]
+                        T = np.asarray(o.T_world_object)
+                        pts_w = trimesh.transform_points(pts, T)
+                        counts[o.name] = _between(grasp, pts_w)
+                        quality[o.name] = _true_quality(grasp, pts_w, nrm @ T[:3, :3].T)
                     target = (d.output.debug or {}).get("target_label")
                     for rec in d.output.reconstructions or []:
                         if rec.get("label") == target:
@@ -86,7 +111,7 @@ def diagnose(policy_name: str, scene: str, object_dir: str | None, seed: int, ro
                     "true_between": counts.get(a["object"], 0), "most_between": counts.get(most, 0),
                     "most_between_object": most, "width_m": float(grasp.width_m),
                     "z_m": float(grasp.position_world_m[2]), "score": float(d.output.grasp.score),
-                    "recon_between": recon,
+                    "recon_between": recon, "true_quality": quality.get(a["object"]),
                 })
     finally:
         env.close()
@@ -104,6 +129,12 @@ def summary(rows: list[dict]) -> str:
         t = np.array([g["true_between"] for g in group])
         lines.append(f"{outcome:12s} {len(group):6d} {np.mean(t == 0):6.2f} {np.mean(t < 50):6.2f} "
                      f"{np.mean(t < 200):6.2f} {np.median(t):7.0f}")
+    q = np.array([np.nan if r["true_quality"] is None else r["true_quality"] for r in rows])
+    ok = np.array([r["success"] for r in rows])
+    lines.append("success by the true contacts' quality min(n_L . y, -n_R . y):")
+    for lo, hi in ((-1.0, 0.8), (0.8, 0.95), (0.95, 1.01)):
+        sel = (q >= lo) & (q < hi)
+        lines.append(f"  [{lo:5.2f}, {min(hi, 1.0):4.2f}]: {sel.sum():4d} grasps, success {np.mean(ok[sel]) if sel.any() else float('nan'):.2f}")
     return "\n".join(lines)
 
 
