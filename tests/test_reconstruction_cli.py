@@ -59,21 +59,22 @@ def test_cli_passes_its_config_and_writes_the_outputs(tmp_path, monkeypatch, cap
 def test_cli_env_mode_passes_its_config(tmp_path, monkeypatch, capsys):
     seen = []
 
-    def fake_evaluate(scene, object_dir, rounds, seed, weights, depth_noise=True, progress=True):
-        seen.append((scene, object_dir, rounds, seed, weights, depth_noise, progress))
+    def fake_evaluate(scene, object_dir, rounds, seed, weights, depth_noise=True, table_depth_scale=True,
+                      progress=True):
+        seen.append((scene, object_dir, rounds, seed, weights, depth_noise, table_depth_scale, progress))
         return CANNED
 
     monkeypatch.setattr(recon, "evaluate_env_reconstruction", fake_evaluate)
     monkeypatch.setattr(recon, "evaluate_reconstruction", lambda *a, **k: pytest.fail("dataset mode started"))
     js = tmp_path / "r.json"
     argv = ["--scene", "pile", "--object-dir", str(tmp_path), "--rounds", "3", "--seed", "2", "--no-depth-noise",
-            "--weights", "a=x.safetensors", "--json", str(js), "--quiet"]
+            "--no-table-depth-scale", "--weights", "a=x.safetensors", "--json", str(js), "--quiet"]
     assert recon.main(argv) == 0
-    assert seen == [("pile", str(tmp_path), 3, 2, {"a": "x.safetensors"}, False, False)]
+    assert seen == [("pile", str(tmp_path), 3, 2, {"a": "x.safetensors"}, False, False, False)]
     assert "| zerograsp | 2 | 3.50 | 90.00 | 80.00 |" in capsys.readouterr().out
     assert json.loads(js.read_text()) == CANNED
     assert recon.main(["--scene", "packed", "--quiet"]) == 0
-    assert seen[-1] == ("packed", None, 50, 0, None, True, False)
+    assert seen[-1] == ("packed", None, 50, 0, None, True, True, False)
 
 
 def _ball(rng, n: int = 600, radius_m: float = 0.03):
