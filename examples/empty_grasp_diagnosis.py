@@ -9,10 +9,11 @@ perception miss (the grasp was placed on a surface the policy believed in); one 
 physical failure (the pads caught an edge, the object was pushed out). For policies that report
 their reconstructions (``zerograsp``) it also counts the policy's own reconstructed points of the
 target between the pads, and the force-closure quality of the TRUE contacts (``true_quality``:
-``min(n_L . y, -n_R . y)`` with the median true normals of the two contact bands, as
-:mod:`policy.contact_refinement` measures it on the reconstruction); on 40 packed dev rounds
-(2026-12-25) grasps with ``true_quality >= 0.95`` succeeded 98 % of the time and the others 77 %,
-which led to the closing-axis alignment of the contact refinement. Run::
+``min(n_L . y, -n_R . y)`` with the median true normals of the two contact bands, measured by
+:func:`policy.contact_refinement.refine_grasps` on the true surface); on 40 packed dev rounds
+(2026-12-25, step-3 405 weights, no alignment) grasps with ``true_quality >= 0.95`` succeeded 96 %
+of the time and the others 81 %, which led to the closing-axis alignment of the contact
+refinement. Run::
 
     python examples/empty_grasp_diagnosis.py --policy zerograsp --scene pile \\
         --object-dir DIR/clutter-objects/pile/train --seed 9 --rounds 40 --json pile9.json
@@ -32,9 +33,10 @@ import numpy as np
 import trimesh
 
 import zerograsp_env  # noqa: F401  (registers the envs)
+from policy.contact_refinement import ContactRefinementConfig, refine_grasps
 from zerograsp_env.evaluation.clutter_removal import round_seed
 from zerograsp_env.grasp import Grasp
-from zerograsp_env.hand import HandGeometry, check_grasps
+from zerograsp_env.hand import check_grasps
 from zerograsp_env.policies import decide, is_privileged, make_policy
 
 #: True-surface samples per object.
@@ -48,19 +50,19 @@ def _between(grasp: Grasp, points_world_m: np.ndarray) -> int:
     return int(res.points_between_fingers[0])
 
 
-def _true_quality(grasp: Grasp, points_world_m: np.ndarray, normals_world: np.ndarray, band_m: float = 0.003) -> float | None:
-    """``min(n_L . y, -n_R . y)`` of the true surface at the contacts of ``grasp`` (points and
-    outward unit normals (N, 3), world frame): the median normals of the points within
-    ``band_m`` of the extremes along the closing axis y, inside the pads' slab; None if empty."""
-    hand = HandGeometry()
-    q = (points_world_m - grasp.position_world_m) @ grasp.rotation_world  # gripper frame
-    slab = ((np.abs(q[:, 0] - hand.pad_centre_m) <= hand.pad_half_length_m) & (np.abs(q[:, 2]) <= hand.pad_height_m / 2)
-            & (np.abs(q[:, 1]) < grasp.width_m / 2))
-    if slab.sum() < 2:
-        return None
-    ny = normals_world @ grasp.rotation_world[:, 1]
-    left, right = slab & (q[:, 1] >= q[slab, 1].max() - band_m), slab & (q[:, 1] <= q[slab, 1].min() + band_m)
-    return float(min(np.median(ny[left]), np.median(-ny[right])))
+#: :func:`policy.contact_refinement.refine_grasps` as a measurement only: the executed grasp's
+#: own slab (no gap beyond its opening, no depth or side shift, no turn).
+_MEASURE = ContactRefinementConfig(min_gap_m=0.0, max_gap_m=0.0, max_depth_shift_m=0.0, max_side_shift_m=0.0,
+                                   max_align_rad=0.0)
+
+
+def _true_quality(grasp: Grasp, points_world_m: np.ndarray, normals_world: np.ndarray) -> float | None:
+    """The contact quality ``min(n_L . y, -n_R . y)`` that the contact refinement measures, on the
+    true surface (points and outward unit normals (N, 3), world frame) at ``grasp``; None
+    without contacts."""
+    q = refine_grasps(grasp.position_world_m[None], grasp.rotation_world[None], [grasp.width_m], points_world_m,
+                      config=_MEASURE, object_normals=normals_world).quality[0]
+    return None if np.isnan(q) else float(q)
 
 
 def diagnose(policy_name: str, scene: str, object_dir: str | None, seed: int, rounds: int) -> list[dict]:
