@@ -23,6 +23,10 @@ in; ranked grasps and per-object reconstructions out; nothing else is read):
    against the reconstruction of every object plus every ``observed_stride``-th observed
    point, and the table plane; fewer than 10 points between the fingers = empty
    (``collision="depth"``: observed points only, as GSNet; ``"none"``: no check);
+   **pad overlap** (beyond the paper): at the checked TCP, ``score *= min(1, overlap /
+   full_overlap_m)`` with ``overlap`` how far the target's reconstruction reaches between the
+   fingers from their tips (:func:`zerograsp_env.hand.pad_overlap_m`), so that a grasp holding
+   the object with the pads' tips only ranks below one that holds it with the whole pad;
 6. **shape samples** (beyond the paper): each surviving grasp is checked again against every
    sampled shape; ``score *= 1 - w + w * stability`` with stability the fraction of samples in
    which it stays collision-free and non-empty;
@@ -64,7 +68,7 @@ from zerograsp_env.camera import depth_to_points_organised, organised_points_at,
 from zerograsp_env.errors import ZeroGraspError
 from zerograsp_env.executor import ExecutionConfig
 from zerograsp_env.grasp import Grasp
-from zerograsp_env.hand import MAX_OPENING_M, deepest_free_backoff
+from zerograsp_env.hand import MAX_OPENING_M, deepest_free_backoff, pad_overlap_m
 from zerograsp_env.policies import PolicyOutput, fallback_grasp
 from zerograsp_env.reachability import ReachabilityChecker
 
@@ -354,7 +358,7 @@ class ZeroGraspPolicy:
         memory = self._memory.snapshot()  # the attempts before this observation, however late the ranking settles
 
         def finish(c: GraspCandidates) -> tuple[np.ndarray, GraspCandidates]:
-            """Collision check with back-offs, shape-sample stability and repeat penalty of a
+            """Collision check with back-offs, pad overlap, shape-sample stability and repeat penalty of a
             chunk of candidates; every factor is <= 1 (see :class:`policy.grasp_nms.RankedGrasps`)."""
             t_start = time.perf_counter()
             kept = np.ones(len(c), dtype=bool)
@@ -369,6 +373,13 @@ class ZeroGraspPolicy:
                 counts["backed_off"] = counts.get("backed_off", 0) + int(np.sum(res.free & (res.backoff_m > 0)))
                 kept = res.free
                 c = c.subset(kept)
+            if cfg.full_overlap_m > 0 and len(c):  # only the pads' tips on the object: lower the score
+                overlap = np.zeros(len(c))
+                for k in np.unique(c.object_index):
+                    sel = c.object_index == k
+                    overlap[sel] = pad_overlap_m(c.positions_m[sel], c.rotations[sel], c.widths_m[sel], recon_points[k])
+                c.scores = c.scores * np.clip(overlap / cfg.full_overlap_m, 0.0, 1.0)
+                counts["shallow"] = counts.get("shallow", 0) + int(np.sum(overlap < cfg.full_overlap_m))
             if sample_obstacles and len(c):
                 ok = np.zeros(len(c))
                 for points_m in sample_obstacles:
@@ -475,8 +486,9 @@ def zerograsp_depth_masks() -> ZeroGraspPolicy:
 def zerograsp_network_only() -> ZeroGraspPolicy:
     """ZeroGrasp ranked by the network's score alone (graspness x quality): the paper's contact
     refinement of width and depth and the collision check stay, the hand-made factors (contact
-    quality from normals, back-off penalty, shape-sample stability) are off."""
-    return _variant("zerograsp-network-only", contact_quality=False, backoff_penalty_per_m=0.0, stability_weight=0.0)
+    quality from normals, back-off penalty, pad overlap, shape-sample stability) are off."""
+    return _variant("zerograsp-network-only", contact_quality=False, backoff_penalty_per_m=0.0, stability_weight=0.0,
+                    full_overlap_m=0.0)
 
 
 def zerograsp_no_refine() -> ZeroGraspPolicy:

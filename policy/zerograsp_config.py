@@ -58,6 +58,16 @@ class ZeroGraspConfig:
             pads is kept (table dips, palm on a tall neighbour) [m].
         backoff_penalty_per_m: Score factor ``1 - penalty * backoff`` (deeper is better; a
             hand-made factor, 0 = off).
+        full_overlap_m: Score factor ``min(1, overlap / full_overlap_m)``, with ``overlap`` how
+            far the target's reconstruction reaches between the fingers from the fingertips
+            back (:func:`zerograsp_env.hand.pad_overlap_m`) at the collision-checked TCP (a
+            hand-made factor, 0 = off). On 40 dev rounds per scene type (2026-12-25), grasps
+            with less than 10 mm of the object between the pads succeeded 41 % of the time
+            (22 grasps), the others 89 %; the policy's estimate of that overlap correlated
+            0.93 / 0.99 (packed / pile) with the true surface's. On 100 dev rounds per scene
+            type, 12 / 16 / 20 / 24 mm gave +0.7 / +1.4 / +1.2 / +1.7 GSR points on pile
+            (16 mm: p 0.063, DR +1.0, p 0.057) and +0.2 on packed (one round changed) against
+            none: inside the noise, never below; 16 mm has the best DR.
         depth_voxel_m: Voxel size of the observed obstacle cloud with ``collision="depth"``.
         max_points_in_collision: Obstacle points tolerated inside the hand boxes.
         min_points_between_fingers: Fewer points between the fingers = empty grasp.
@@ -93,6 +103,7 @@ class ZeroGraspConfig:
     observed_stride: int = 5
     collision_backoffs_m: tuple[float, ...] = (0.0, 0.005, 0.01, 0.015, 0.02)
     backoff_penalty_per_m: float = 20.0
+    full_overlap_m: float = 0.016
     depth_voxel_m: float = 0.004
     max_points_in_collision: int = 2
     min_points_between_fingers: int = 10
@@ -120,6 +131,8 @@ class ZeroGraspConfig:
         for name in ("stability_weight", "repeat_penalty"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ZeroGraspError(f"{name} must lie in [0, 1], found {getattr(self, name)}")
+        if self.full_overlap_m < 0:
+            raise ZeroGraspError(f"full_overlap_m must be >= 0, found {self.full_overlap_m}")
         if self.backoff_penalty_per_m < 0:
             raise ZeroGraspError(f"backoff_penalty_per_m must be >= 0, found {self.backoff_penalty_per_m}")
 

@@ -19,6 +19,7 @@ from zerograsp_env.hand import (
     PAD_HALF_LENGTH_M,
     HandGeometry,
     check_grasps,
+    pad_overlap_m,
 )
 from zerograsp_env.robot import ROBOT_COLLISION_GROUP, build_robot_spec
 from zerograsp_env.robot_description import FINGER_JOINT_NAMES, HAND_FRAME, TCP_FRAME
@@ -419,3 +420,33 @@ def test_the_wrist_housing_on_the_left_finger_side_collides_and_not_its_mirror_i
     hits = [check_grasps(P, TOP_DOWN[None], np.array([0.05]), p, min_points_between_fingers=0).collides[0]
             for p in (bump, mirror)]
     assert hits == [True, False]
+
+
+# ------------------------------------------------------------------ how much of the pads holds the object
+def _box_grid(lo, hi, step=0.0025):
+    """Points on a grid filling the box [lo, hi] (faces included) [m]."""
+    axes = [np.arange(a, b + step / 2, step) for a, b in zip(lo, hi)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+
+
+def test_pad_overlap_is_how_far_the_object_reaches_between_the_fingers_from_the_tips():
+    hand = HandGeometry()
+    cube = _box_grid([0.475, -0.025, 0.0], [0.525, 0.025, 0.05])  # top face at z = 5 cm
+    post = _box_grid([0.49, 0.045, 0.0], [0.51, 0.05, 0.06])  # beside the left pad, taller than the cube
+    tcp_z = np.array([0.0545, 0.03, 0.2, 0.0])  # fingertips 5 mm / 29.5 mm into the cube, above it, through it
+    P = np.column_stack([np.full(4, 0.5), np.zeros(4), tcp_z])
+    got = pad_overlap_m(P, np.repeat(TOP_DOWN[None], 4, 0), np.full(4, 0.07), np.vstack([cube, post]), hand)
+    np.testing.assert_allclose(got[:3], [0.005, 0.0295, 0.0], atol=1e-9)
+    assert hand.finger_length_m - 0.0025 < got[3] <= hand.finger_length_m  # the whole finger (on the 2.5 mm grid)
+    # the same numbers one grasp at a time and in chunks of one grasp
+    one = [pad_overlap_m(P[i:i + 1], TOP_DOWN[None], [0.07], cube, hand)[0] for i in range(4)]
+    np.testing.assert_allclose(one, got, atol=1e-12)
+    np.testing.assert_allclose(pad_overlap_m(P, np.repeat(TOP_DOWN[None], 4, 0), np.full(4, 0.07), cube, hand,
+                                             max_pairs=1), got, atol=1e-12)
+    # only points between the fingers count: the post alone, outside |y| < w/2, gives nothing
+    assert pad_overlap_m(P[:1], TOP_DOWN[None], [0.07], post, hand)[0] == 0.0
+    assert pad_overlap_m(P[:1], TOP_DOWN[None], [0.095], post, hand)[0] == pytest.approx(0.0095 - (0.0545 - 0.06))
+    assert pad_overlap_m(np.zeros((0, 3)), np.zeros((0, 3, 3)), [], cube).shape == (0,)
+    assert pad_overlap_m(P, np.repeat(TOP_DOWN[None], 4, 0), 0.07, np.zeros((0, 3))).tolist() == [0.0] * 4
+    with pytest.raises(ValueError, match="rotations"):
+        pad_overlap_m(P, TOP_DOWN[None], 0.07, cube)

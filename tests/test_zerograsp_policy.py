@@ -246,6 +246,8 @@ def test_errors_and_depth_masks(stub_policy):
         stub_policy().predict(obs["rgb"][:10], obs["depth"], K, T_CAM, obs["segmentation"])
     with pytest.raises(ZeroGraspError, match="collision"):
         ZeroGraspConfig(collision="mesh")
+    with pytest.raises(ZeroGraspError, match="full_overlap_m"):
+        ZeroGraspConfig(full_overlap_m=-0.01)
     pred = stub_policy(masks="depth", num_shape_samples=0).predict(obs["rgb"], obs["depth"], K, T_CAM)
     assert len(np.unique(pred.masks[pred.masks > 0])) == 2  # the two boxes, found from depth alone
 
@@ -304,12 +306,13 @@ def test_network_only_ranks_by_the_network_score(stub_policy):
 
     obs = _obs()
     args = (obs["rgb"], obs["depth"], K, T_CAM, obs["segmentation"])
-    plain = stub_policy(num_shape_samples=0, contact_quality=False, backoff_penalty_per_m=0.0, stability_weight=0.0)
+    plain = stub_policy(num_shape_samples=0, contact_quality=False, backoff_penalty_per_m=0.0, stability_weight=0.0,
+                        full_overlap_m=0.0)
     pred = plain.predict(*args)
     assert [_which(g) for g in pred.grasps] == ["good"]
     assert pred.grasps[0].score == pytest.approx(GRASPS["good"]["s"], abs=1e-6)
     cfg = make_policy("zerograsp-network-only").config  # the registered variant, shipped weights
-    assert (cfg.contact_quality, cfg.backoff_penalty_per_m, cfg.stability_weight) == (False, 0.0, 0.0)
+    assert (cfg.contact_quality, cfg.backoff_penalty_per_m, cfg.stability_weight, cfg.full_overlap_m) == (False, 0.0, 0.0, 0.0)
 
 
 def test_no_collision_ablation_skips_every_collision_test_including_the_shape_samples(stub_policy):
@@ -347,6 +350,42 @@ def test_a_grasp_into_the_table_is_backed_off_along_the_approach(sample_box_surf
     # every smaller offset collides (with the table or with B): none of them alone gives a grasp
     strict = dataclasses.replace(cfg, collision_backoffs_m=offsets[:k])
     assert len(ZeroGraspPolicy(strict, model=_LowGraspNet(sample_box_surface)).predict(*args).grasps) == 0
+
+
+class _ShallowGraspNet(StubNet):
+    """Box A with "good" and a higher-scored grasp whose fingertips reach 4 mm below A's top
+    (its grasp point on A's top face: GraspNet depth 3.75 mm)."""
+
+    def predict_samples(self, batch, num_samples, generator=None, with_mean=False):
+        depth_m = 0.00375
+        shallow = _grasp_point([0.5, 0.0, 0.05 + 0.0095 - 0.004], DOWN, [0, 1, 0], 0.04, 0.95)
+        shallow["p"] = shallow["tcp"] - (depth_m - PAD_HALF_LENGTH_M) * DOWN
+        a = _prediction(BOX_A, [GRASPS["good"], shallow], 0, self.surface)
+        a["depth_m"][-1] = depth_m
+        return [[[a, _prediction(BOX_B, [], 1, self.surface)]]]
+
+
+@pytest.mark.parametrize("full_overlap_m", [0.0, ZeroGraspConfig().full_overlap_m])
+def test_grasps_with_only_the_fingertips_on_the_object_score_lower(sample_box_surface, full_overlap_m):
+    """``score *= min(1, overlap / full_overlap_m)``: 4 mm of A between the pads gives a quarter
+    of the score with the default 16 mm, so "good" (TCP 2 cm below A's top: 29.5 mm of A
+    between the pads) wins."""
+    assert ZeroGraspConfig().full_overlap_m > 0.004, "the default must lower the shallow grasp"
+    obs = _obs()
+    cfg = dataclasses.replace(ZeroGraspConfig(), min_score=0.01, refine=False, collision="none",
+                              num_shape_samples=0, nms_translation_m=0.001, full_overlap_m=full_overlap_m)
+    pred = ZeroGraspPolicy(cfg, model=_ShallowGraspNet(sample_box_surface)).predict(
+        obs["rgb"], obs["depth"], K, T_CAM, obs["segmentation"])
+    ranked = pred.grasps
+    assert len(ranked) == 2
+    good, shallow = sorted(ranked, key=lambda g: g.position_world_m[2])
+    assert good.score == pytest.approx(0.90, abs=1e-6)
+    if full_overlap_m:
+        assert shallow.score == pytest.approx(0.95 * 0.004 / full_overlap_m, abs=1e-6)
+        assert ranked[0].position_world_m[2] == good.position_world_m[2] and pred.counts["shallow"] == 1
+    else:
+        assert shallow.score == pytest.approx(0.95, abs=1e-6)
+        assert ranked[0].position_world_m[2] == shallow.position_world_m[2] and "shallow" not in pred.counts
 
 
 @pytest.mark.parametrize("yaw_deg", [0.0, 30.0, 90.0])

@@ -56,6 +56,7 @@ __all__ = [
     "HandGeometry",
     "check_grasps",
     "deepest_free_backoff",
+    "pad_overlap_m",
 ]
 
 #: Widest finger opening of the Franka Hand [m] (the distance between the two pads; the finger
@@ -317,6 +318,54 @@ def deepest_free_backoff(
     backoff = np.where(free, np.asarray(backoffs_m, dtype=float)[first], 0.0)
     collides, empty = collides_s[:, -1], ~collides_s[:, -1] & empty_s[:, -1]  # at the last offset tried
     return BackoffResult(free, backoff, collides & ~free, empty & ~free)
+
+
+def pad_overlap_m(
+    positions_world_m: np.ndarray,
+    rotations_world: np.ndarray,
+    widths_m: np.ndarray,
+    points_world_m: np.ndarray,
+    hand: HandGeometry = HandGeometry(),
+    max_pairs: int = 262_144,
+) -> np.ndarray:
+    """How far one object reaches between the fingers, from the fingertips back [m], per grasp.
+
+    The object's points lying in a grasp's closing region (:meth:`HandGeometry.closing_region`
+    at its width: ``finger_base <= x <= fingertip``, ``|z| <= finger_height / 2``, ``|y| < w/2``)
+    give the overlap ``fingertip - min(x)``: how much of the pads' length along the approach
+    the object fills (0 where no point lies between the fingers, at most ``finger_length``).
+    A grasp with only the pads' tips on the object (a lid's rim, a flat object, a TCP backed off
+    from the table) holds a few millimetres of it.
+
+    Args:
+        positions_world_m: (G, 3) TCP positions [m].
+        rotations_world: (G, 3, 3) gripper frames (columns approach, closing, normal).
+        widths_m: (G,) finger openings [m].
+        points_world_m: (N, 3) points of the object [m], same frame.
+        hand: Box model of the hand.
+        max_pairs: Grasp-point pairs held in memory at once.
+
+    Returns:
+        (G,) float64 overlaps [m].
+    """
+    P = np.asarray(positions_world_m, dtype=float).reshape(-1, 3)
+    R = np.asarray(rotations_world, dtype=float).reshape(-1, 3, 3)
+    W = np.broadcast_to(np.asarray(widths_m, dtype=float), (len(P),))
+    pts = np.asarray(points_world_m, dtype=float).reshape(-1, 3)
+    if len(R) != len(P):
+        raise ValueError(f"rotations: expected ({len(P)}, 3, 3), found {np.shape(rotations_world)}")
+    out = np.zeros(len(P))
+    if not len(P) or not len(pts):
+        return out
+    (base, _, h_lo), (tip, _, h_hi) = hand.closing_region(0.0)
+    chunk = max(1, max_pairs // len(pts))
+    for s in range(0, len(P), chunk):
+        q = np.einsum("nk,gkj->gnj", pts, R[s : s + chunk]) - np.einsum("gk,gkj->gj", P[s : s + chunk], R[s : s + chunk])[:, None]
+        inside = ((q[..., 0] >= base) & (q[..., 0] <= tip) & (q[..., 2] >= h_lo) & (q[..., 2] <= h_hi)
+                  & (np.abs(q[..., 1]) < W[s : s + chunk, None] / 2))
+        x_min = np.where(inside, q[..., 0], np.inf).min(axis=1)
+        out[s : s + chunk] = np.where(np.isfinite(x_min), tip - x_min, 0.0)
+    return out
 
 
 def _count_points_in_hand(
