@@ -13,7 +13,10 @@ target between the pads, and the force-closure quality of the TRUE contacts (``t
 :func:`policy.contact_refinement.refine_grasps` on the true surface); on 40 packed dev rounds
 (2026-12-25, step-3 405 weights, no alignment) grasps with ``true_quality >= 0.95`` succeeded 96 %
 of the time and the others 81 %, which led to the closing-axis alignment of the contact
-refinement. Run::
+refinement. It also measures how far the object reaches between the fingers from their tips
+(``true_overlap_m``, and ``recon_overlap_m`` on the policy's reconstruction:
+:func:`zerograsp_env.hand.pad_overlap_m`), the measure of the ``zerograsp`` policy's
+pad-overlap factor. Run::
 
     python examples/empty_grasp_diagnosis.py --policy zerograsp --scene pile \\
         --object-dir DIR/clutter-objects/pile/train --seed 9 --rounds 40 --json pile9.json
@@ -36,7 +39,7 @@ import zerograsp_env  # noqa: F401  (registers the envs)
 from policy.contact_refinement import ContactRefinementConfig, refine_grasps
 from zerograsp_env.evaluation.clutter_removal import round_seed
 from zerograsp_env.grasp import Grasp
-from zerograsp_env.hand import check_grasps
+from zerograsp_env.hand import check_grasps, pad_overlap_m
 from zerograsp_env.policies import decide, is_privileged, make_policy
 
 #: True-surface samples per object.
@@ -65,13 +68,21 @@ def _true_quality(grasp: Grasp, points_world_m: np.ndarray, normals_world: np.nd
     return None if np.isnan(q) else float(q)
 
 
+def _overlap(grasp: Grasp, points_world_m: np.ndarray) -> float:
+    """How far the points (N, 3) [m, world] reach between the fingers of ``grasp`` from the
+    fingertips back [m] (:func:`zerograsp_env.hand.pad_overlap_m`)."""
+    return float(pad_overlap_m(grasp.position_world_m[None], grasp.rotation_world[None], [grasp.width_m],
+                               points_world_m)[0])
+
+
 def diagnose(policy_name: str, scene: str, object_dir: str | None, seed: int, rounds: int) -> list[dict]:
     """One row per executed grasp: ``round``, ``object`` (the env's attribution), ``success``,
     ``reason`` (failure reason or None), ``true_between`` (true samples of that object between the
     pads), ``most_between`` / ``most_between_object`` (the object with the most), ``width_m``,
     ``z_m`` (TCP height), ``score``, ``true_quality`` (:func:`_true_quality` of that object) and,
     where the policy reports reconstructions, ``recon_between`` (its reconstructed points of its
-    target between the pads)."""
+    target between the pads, and ``recon_overlap_m``, :func:`_overlap` of it); ``true_overlap_m``
+    is :func:`_overlap` of the attempted object's true surface."""
     env = gym.make("ZeroGraspClutterRemoval-v0", scene=scene, object_dir=object_dir, robot="hand")
     policy = make_policy(policy_name)
     surfaces: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # object-frame points and normals
@@ -86,7 +97,7 @@ def diagnose(policy_name: str, scene: str, object_dir: str | None, seed: int, ro
                 truth = env.unwrapped.privileged_objects()
                 d = decide(policy, obs, truth if is_privileged(policy) else None)
                 grasp = None if d.error or not np.all(np.isfinite(d.action)) else Grasp.from_action(d.action)
-                counts, quality, recon = {}, {}, None
+                counts, quality, overlap, recon, recon_overlap = {}, {}, {}, None, None
                 if grasp is not None:
                     for o in truth:
                         if o.name not in surfaces:
@@ -98,10 +109,12 @@ def diagnose(policy_name: str, scene: str, object_dir: str | None, seed: int, ro
                         pts_w = trimesh.transform_points(pts, T)
                         counts[o.name] = _between(grasp, pts_w)
                         quality[o.name] = _true_quality(grasp, pts_w, nrm @ T[:3, :3].T)
+                        overlap[o.name] = _overlap(grasp, pts_w)
                     target = (d.output.debug or {}).get("target_label")
                     for rec in d.output.reconstructions or []:
                         if rec.get("label") == target:
                             recon = _between(grasp, rec["points_world_m"])
+                            recon_overlap = _overlap(grasp, rec["points_world_m"])
                 obs, _, terminated, truncated, info = env.step(d.action)
                 done = terminated or truncated
                 a = info["attempt"]
@@ -114,6 +127,7 @@ def diagnose(policy_name: str, scene: str, object_dir: str | None, seed: int, ro
                     "most_between_object": most, "width_m": float(grasp.width_m),
                     "z_m": float(grasp.position_world_m[2]), "score": float(d.output.grasp.score),
                     "recon_between": recon, "true_quality": quality.get(a["object"]),
+                    "true_overlap_m": overlap.get(a["object"]), "recon_overlap_m": recon_overlap,
                 })
     finally:
         env.close()
@@ -137,6 +151,17 @@ def summary(rows: list[dict]) -> str:
     for lo, hi in ((-1.0, 0.8), (0.8, 0.95), (0.95, 1.01)):
         sel = (q >= lo) & (q < hi)
         lines.append(f"  [{lo:5.2f}, {min(hi, 1.0):4.2f}]: {sel.sum():4d} grasps, success {np.mean(ok[sel]) if sel.any() else float('nan'):.2f}")
+    v = np.array([np.nan if r["true_overlap_m"] is None else r["true_overlap_m"] for r in rows])
+    lines.append("success by how far the object reaches between the fingers from their tips (true surface):")
+    for lo, hi in ((0.0, 0.010), (0.010, 0.016), (0.016, 1.0)):
+        sel = (v >= lo) & (v < hi)
+        lines.append(f"  [{1000 * lo:4.0f}, {min(1000 * hi, 99):3.0f}) mm: {sel.sum():4d} grasps, "
+                     f"success {np.mean(ok[sel]) if sel.any() else float('nan'):.2f}")
+    est = np.array([np.nan if r["recon_overlap_m"] is None else r["recon_overlap_m"] for r in rows])
+    both = np.isfinite(est) & np.isfinite(v)
+    if both.sum() > 2 and np.std(est[both]) > 0 and np.std(v[both]) > 0:
+        lines.append(f"policy's estimate of it vs the truth: correlation {np.corrcoef(est[both], v[both])[0, 1]:.2f} "
+                     f"over {both.sum()} grasps")
     return "\n".join(lines)
 
 

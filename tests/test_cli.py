@@ -340,5 +340,7 @@ def test_empty_grasp_diagnosis_finds_the_object_between_the_pads_of_every_succes
     assert ok, "the oracle should clear at least one object of a packed round"
     # a held object lies between the pads: its true surface samples are in the closing region
     assert all(r["true_between"] > 0 and r["most_between"] >= r["true_between"] for r in ok)
-    assert all(r["recon_between"] is None for r in rows)  # the oracle reports no reconstruction
-    assert "success" in summary(rows)
+    assert all(r["recon_between"] is None and r["recon_overlap_m"] is None for r in rows)  # no reconstruction
+    # the oracle closes on its object: some of it lies between the fingers, within their length
+    assert all(0.0 < r["true_overlap_m"] <= 0.0542 for r in ok)
+    assert "success" in summary(rows) and "from their tips" in summary(rows)
