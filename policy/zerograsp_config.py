@@ -62,7 +62,7 @@ class ZeroGraspConfig:
             far the target's reconstruction reaches between the fingers from the fingertips
             back (:func:`zerograsp_env.hand.pad_overlap_m`) at the collision-checked TCP (a
             hand-made factor, 0 = off). On 40 dev rounds per scene type (2026-12-25), grasps
-            with less than 10 mm of the object between the pads succeeded 41 % of the time
+            with less than 10 mm of the object between the pads succeeded 36 % of the time
             (22 grasps), the others 89 %; the policy's estimate of that overlap correlated
             0.93 / 0.99 (packed / pile) with the true surface's. On 100 dev rounds per scene
             type, 12 / 16 / 20 / 24 mm gave +0.7 / +1.4 / +1.2 / +1.7 GSR points on pile

@@ -360,10 +360,11 @@ def pad_overlap_m(
     (base, _, h_lo), (tip, _, h_hi) = hand.closing_region(0.0)
     chunk = max(1, max_pairs // len(pts))
     for s in range(0, len(P), chunk):
-        q = np.einsum("nk,gkj->gnj", pts, R[s : s + chunk]) - np.einsum("gk,gkj->gj", P[s : s + chunk], R[s : s + chunk])[:, None]
-        inside = ((q[..., 0] >= base) & (q[..., 0] <= tip) & (q[..., 2] >= h_lo) & (q[..., 2] <= h_hi)
-                  & (np.abs(q[..., 1]) < W[s : s + chunk, None] / 2))
-        x_min = np.where(inside, q[..., 0], np.inf).min(axis=1)
+        Rg, tcp = R[s : s + chunk], np.einsum("gk,gkj->gj", P[s : s + chunk], R[s : s + chunk])
+        # (N, g) gripper coordinates per axis (einsum, not BLAS: a product over 3 is faster without it)
+        x, y, z = (np.einsum("nk,gk->ng", pts, Rg[:, :, j]) - tcp[:, j] for j in range(3))
+        inside = (x >= base) & (x <= tip) & (z >= h_lo) & (z <= h_hi) & (np.abs(y) < W[s : s + chunk] / 2)
+        x_min = np.where(inside, x, np.inf).min(axis=0)
         out[s : s + chunk] = np.where(np.isfinite(x_min), tip - x_min, 0.0)
     return out
 
