@@ -134,6 +134,20 @@ def diagnose(policy_name: str, scene: str, object_dir: str | None, seed: int, ro
     return rows
 
 
+def _column(rows: list[dict], key: str) -> np.ndarray:
+    """(len(rows),) float values of ``key``, NaN where it is None."""
+    return np.array([np.nan if r[key] is None else r[key] for r in rows], dtype=float)
+
+
+def _success_by_band(values: np.ndarray, ok: np.ndarray, bands, label) -> list[str]:
+    """One line per band ``[lo, hi)`` of ``values``: its grasps and their success rate."""
+    lines = []
+    for lo, hi in bands:
+        sel = (values >= lo) & (values < hi)
+        lines.append(f"  {label(lo, hi)}: {sel.sum():4d} grasps, success {np.mean(ok[sel]) if sel.any() else float('nan'):.2f}")
+    return lines
+
+
 def summary(rows: list[dict]) -> str:
     """Per outcome: how many grasps, how many had no / few true samples between the pads."""
     by = defaultdict(list)
@@ -145,19 +159,14 @@ def summary(rows: list[dict]) -> str:
         t = np.array([g["true_between"] for g in group])
         lines.append(f"{outcome:12s} {len(group):6d} {np.mean(t == 0):6.2f} {np.mean(t < 50):6.2f} "
                      f"{np.mean(t < 200):6.2f} {np.median(t):7.0f}")
-    q = np.array([np.nan if r["true_quality"] is None else r["true_quality"] for r in rows])
+    q, v, est = (_column(rows, k) for k in ("true_quality", "true_overlap_m", "recon_overlap_m"))
     ok = np.array([r["success"] for r in rows])
     lines.append("success by the true contacts' quality min(n_L . y, -n_R . y):")
-    for lo, hi in ((-1.0, 0.8), (0.8, 0.95), (0.95, 1.01)):
-        sel = (q >= lo) & (q < hi)
-        lines.append(f"  [{lo:5.2f}, {min(hi, 1.0):4.2f}]: {sel.sum():4d} grasps, success {np.mean(ok[sel]) if sel.any() else float('nan'):.2f}")
-    v = np.array([np.nan if r["true_overlap_m"] is None else r["true_overlap_m"] for r in rows])
+    lines += _success_by_band(q, ok, ((-1.0, 0.8), (0.8, 0.95), (0.95, 1.01)),
+                              lambda lo, hi: f"[{lo:5.2f}, {min(hi, 1.0):4.2f}]")
     lines.append("success by how far the object reaches between the fingers from their tips (true surface):")
-    for lo, hi in ((0.0, 0.010), (0.010, 0.016), (0.016, 1.0)):
-        sel = (v >= lo) & (v < hi)
-        lines.append(f"  [{1000 * lo:4.0f}, {min(1000 * hi, 99):3.0f}) mm: {sel.sum():4d} grasps, "
-                     f"success {np.mean(ok[sel]) if sel.any() else float('nan'):.2f}")
-    est = np.array([np.nan if r["recon_overlap_m"] is None else r["recon_overlap_m"] for r in rows])
+    lines += _success_by_band(v, ok, ((0.0, 0.010), (0.010, 0.016), (0.016, 1.0)),
+                              lambda lo, hi: f"[{1000 * lo:4.0f}, {min(1000 * hi, 99):3.0f}) mm")
     both = np.isfinite(est) & np.isfinite(v)
     if both.sum() > 2 and np.std(est[both]) > 0 and np.std(v[both]) > 0:
         lines.append(f"policy's estimate of it vs the truth: correlation {np.corrcoef(est[both], v[both])[0, 1]:.2f} "
