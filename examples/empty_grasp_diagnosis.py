@@ -33,62 +33,32 @@ from collections import defaultdict
 
 import gymnasium as gym
 import numpy as np
-import trimesh
+from tqdm import tqdm
 
 import zerograsp_env  # noqa: F401  (registers the envs)
-from policy.contact_refinement import ContactRefinementConfig, refine_grasps
 from zerograsp_env.evaluation.clutter_removal import round_seed
+from zerograsp_env.evaluation.grasp_truth import (TrueSurfaces, column, contact_quality, pad_overlap, points_between,
+                                                  success_by_band)
 from zerograsp_env.grasp import Grasp
-from zerograsp_env.hand import check_grasps, pad_overlap_m
 from zerograsp_env.policies import decide, is_privileged, make_policy
-
-#: True-surface samples per object.
-SURFACE_SAMPLES = 4000
-
-
-def _between(grasp: Grasp, points_world_m: np.ndarray) -> int:
-    """Points (N, 3) [m, world] in the closing region of ``grasp`` (no table test)."""
-    res = check_grasps(grasp.position_world_m[None], grasp.rotation_world[None], np.array([grasp.width_m]),
-                       points_world_m, table_height_m=None)
-    return int(res.points_between_fingers[0])
-
-
-#: :func:`policy.contact_refinement.refine_grasps` as a measurement only: the executed grasp's
-#: own slab (no gap beyond its opening, no depth or side shift, no turn).
-_MEASURE = ContactRefinementConfig(min_gap_m=0.0, max_gap_m=0.0, max_depth_shift_m=0.0, max_side_shift_m=0.0,
-                                   max_align_rad=0.0)
-
-
-def _true_quality(grasp: Grasp, points_world_m: np.ndarray, normals_world: np.ndarray) -> float | None:
-    """The contact quality ``min(n_L . y, -n_R . y)`` that the contact refinement measures, on the
-    true surface (points and outward unit normals (N, 3), world frame) at ``grasp``; None
-    without contacts."""
-    q = refine_grasps(grasp.position_world_m[None], grasp.rotation_world[None], [grasp.width_m], points_world_m,
-                      config=_MEASURE, object_normals=normals_world).quality[0]
-    return None if np.isnan(q) else float(q)
-
-
-def _overlap(grasp: Grasp, points_world_m: np.ndarray) -> float:
-    """How far the points (N, 3) [m, world] reach between the fingers of ``grasp`` from the
-    fingertips back [m] (:func:`zerograsp_env.hand.pad_overlap_m`)."""
-    return float(pad_overlap_m(grasp.position_world_m[None], grasp.rotation_world[None], [grasp.width_m],
-                               points_world_m)[0])
 
 
 def diagnose(policy_name: str, scene: str, object_dir: str | None, seed: int, rounds: int) -> list[dict]:
     """One row per executed grasp: ``round``, ``object`` (the env's attribution), ``success``,
     ``reason`` (failure reason or None), ``true_between`` (true samples of that object between the
     pads), ``most_between`` / ``most_between_object`` (the object with the most), ``width_m``,
-    ``z_m`` (TCP height), ``score``, ``true_quality`` (:func:`_true_quality` of that object) and,
-    where the policy reports reconstructions, ``recon_between`` (its reconstructed points of its
-    target between the pads, and ``recon_overlap_m``, :func:`_overlap` of it); ``true_overlap_m``
-    is :func:`_overlap` of the attempted object's true surface."""
+    ``z_m`` (TCP height), ``score``, ``fallback`` (the policy found no valid grasp),
+    ``true_quality`` and ``true_overlap_m`` (:func:`~zerograsp_env.evaluation.grasp_truth.contact_quality`
+    and :func:`~zerograsp_env.evaluation.grasp_truth.pad_overlap` of the attempted object's true
+    surface) and, where the policy reports reconstructions, on its target: ``recon_between``
+    (reconstructed points between the pads), ``recon_overlap_m``, ``recon_quality`` (the same
+    measures on the reconstruction) and ``observed_between`` (observed points between the pads)."""
     env = gym.make("ZeroGraspClutterRemoval-v0", scene=scene, object_dir=object_dir, robot="hand")
     policy = make_policy(policy_name)
-    surfaces: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # object-frame points and normals
+    surfaces = TrueSurfaces()
     rows: list[dict] = []
     try:
-        for r in range(rounds):
+        for r in tqdm(range(rounds), desc=policy_name, unit="round"):
             rs = round_seed(seed, r)
             obs, info = env.reset(seed=rs)
             policy.reset(rs)
@@ -97,24 +67,23 @@ def diagnose(policy_name: str, scene: str, object_dir: str | None, seed: int, ro
                 truth = env.unwrapped.privileged_objects()
                 d = decide(policy, obs, truth if is_privileged(policy) else None)
                 grasp = None if d.error or not np.all(np.isfinite(d.action)) else Grasp.from_action(d.action)
-                counts, quality, overlap, recon, recon_overlap = {}, {}, {}, None, None
+                counts, quality, overlap = {}, {}, {}
+                recon = recon_overlap = recon_quality = observed = None
                 if grasp is not None:
                     for o in truth:
-                        if o.name not in surfaces:
-                            mesh = trimesh.Trimesh(o.asset.vertices_m, o.asset.faces, process=False)
-                            pts, faces = trimesh.sample.sample_surface_even(mesh, SURFACE_SAMPLES, seed=0)
-                            surfaces[o.name] = (pts, mesh.face_normals[faces])
-                        pts, nrm = surfaces[o.name]
-                        T = np.asarray(o.T_world_object)
-                        pts_w = trimesh.transform_points(pts, T)
-                        counts[o.name] = _between(grasp, pts_w)
-                        quality[o.name] = _true_quality(grasp, pts_w, nrm @ T[:3, :3].T)
-                        overlap[o.name] = _overlap(grasp, pts_w)
+                        pts_w, nrm_w = surfaces.world(o)
+                        counts[o.name] = points_between(grasp, pts_w)
+                        quality[o.name] = contact_quality(grasp, pts_w, nrm_w)
+                        overlap[o.name] = pad_overlap(grasp, pts_w)
                     target = (d.output.debug or {}).get("target_label")
                     for rec in d.output.reconstructions or []:
                         if rec.get("label") == target:
-                            recon = _between(grasp, rec["points_world_m"])
-                            recon_overlap = _overlap(grasp, rec["points_world_m"])
+                            recon = points_between(grasp, rec["points_world_m"])
+                            recon_overlap = pad_overlap(grasp, rec["points_world_m"])
+                            if rec.get("normals_world") is not None:
+                                recon_quality = contact_quality(grasp, rec["points_world_m"], rec["normals_world"])
+                            if rec.get("observed_world_m") is not None:
+                                observed = points_between(grasp, rec["observed_world_m"])
                 obs, _, terminated, truncated, info = env.step(d.action)
                 done = terminated or truncated
                 a = info["attempt"]
@@ -128,24 +97,12 @@ def diagnose(policy_name: str, scene: str, object_dir: str | None, seed: int, ro
                     "z_m": float(grasp.position_world_m[2]), "score": float(d.output.grasp.score),
                     "recon_between": recon, "true_quality": quality.get(a["object"]),
                     "true_overlap_m": overlap.get(a["object"]), "recon_overlap_m": recon_overlap,
+                    "recon_quality": recon_quality, "observed_between": observed,
+                    "fallback": bool((d.output.debug or {}).get("fallback")),
                 })
     finally:
         env.close()
     return rows
-
-
-def _column(rows: list[dict], key: str) -> np.ndarray:
-    """(len(rows),) float values of ``key``, NaN where it is None."""
-    return np.array([np.nan if r[key] is None else r[key] for r in rows], dtype=float)
-
-
-def _success_by_band(values: np.ndarray, ok: np.ndarray, bands, label) -> list[str]:
-    """One line per band ``[lo, hi)`` of ``values``: its grasps and their success rate."""
-    lines = []
-    for lo, hi in bands:
-        sel = (values >= lo) & (values < hi)
-        lines.append(f"  {label(lo, hi)}: {sel.sum():4d} grasps, success {np.mean(ok[sel]) if sel.any() else float('nan'):.2f}")
-    return lines
 
 
 def summary(rows: list[dict]) -> str:
@@ -159,13 +116,13 @@ def summary(rows: list[dict]) -> str:
         t = np.array([g["true_between"] for g in group])
         lines.append(f"{outcome:12s} {len(group):6d} {np.mean(t == 0):6.2f} {np.mean(t < 50):6.2f} "
                      f"{np.mean(t < 200):6.2f} {np.median(t):7.0f}")
-    q, v, est = (_column(rows, k) for k in ("true_quality", "true_overlap_m", "recon_overlap_m"))
+    q, v, est = (column(rows, k) for k in ("true_quality", "true_overlap_m", "recon_overlap_m"))
     ok = np.array([r["success"] for r in rows])
     lines.append("success by the true contacts' quality min(n_L . y, -n_R . y):")
-    lines += _success_by_band(q, ok, ((-1.0, 0.8), (0.8, 0.95), (0.95, 1.01)),
+    lines += success_by_band(q, ok, ((-1.0, 0.8), (0.8, 0.95), (0.95, 1.01)),
                               lambda lo, hi: f"[{lo:5.2f}, {min(hi, 1.0):4.2f}]")
     lines.append("success by how far the object reaches between the fingers from their tips (true surface):")
-    lines += _success_by_band(v, ok, ((0.0, 0.010), (0.010, 0.016), (0.016, 1.0)),
+    lines += success_by_band(v, ok, ((0.0, 0.010), (0.010, 0.016), (0.016, 1.0)),
                               lambda lo, hi: f"[{1000 * lo:4.0f}, {min(1000 * hi, 99):3.0f}) mm")
     both = np.isfinite(est) & np.isfinite(v)
     if both.sum() > 2 and np.std(est[both]) > 0 and np.std(v[both]) > 0:

@@ -340,7 +340,33 @@ def test_empty_grasp_diagnosis_finds_the_object_between_the_pads_of_every_succes
     assert ok, "the oracle should clear at least one object of a packed round"
     # a held object lies between the pads: its true surface samples are in the closing region
     assert all(r["true_between"] > 0 and r["most_between"] >= r["true_between"] for r in ok)
-    assert all(r["recon_between"] is None and r["recon_overlap_m"] is None for r in rows)  # no reconstruction
+    assert all(r["recon_between"] is None and r["recon_overlap_m"] is None and r["recon_quality"] is None
+               and r["observed_between"] is None for r in rows)  # no reconstruction
     # the oracle closes on its object: some of it lies between the fingers, within their length
     assert all(0.0 < r["true_overlap_m"] <= 0.0542 for r in ok)
     assert "success" in summary(rows) and "from their tips" in summary(rows)
+
+
+# ------------------------------------------------------- examples/pick_failure_diagnosis.py
+def test_pick_failure_diagnosis_measures_every_attempt_of_the_arm_cell(examples_on_path):
+    from types import SimpleNamespace
+
+    from pick_failure_diagnosis import _stage, diagnose, summary
+
+    rows = diagnose("geometric", None, seed=0, scenes=1)
+    sys.modules.pop("pick_failure_diagnosis", None)
+    assert rows and all(set(r) >= {"success", "reason", "fallback", "true_quality", "slip_stage", "recon_quality"}
+                        for r in rows)
+    ok = [r for r in rows if r["success"]]
+    assert ok, "geometric should pick at least one built-in object of scene 0"
+    # a delivered object was between the pads at the executed grasp, and no policy reconstruction
+    assert all(r["true_between"] > 0 and r["true_span_m"] is not None for r in ok)
+    assert all(r["recon_quality"] is None for r in rows)
+    assert all((r["slip_stage"] is not None) == (r["reason"] == "slipped") for r in rows)
+    assert all(0.0 <= r["tilt_deg"] <= 180.0 for r in rows)
+    text = summary(rows)
+    assert "fallback grasps:" in text and "policy's grasps:" in text and "true contacts' quality" in text
+    # where a slip happened, from the executor's record of what the pads held
+    assert _stage(SimpleNamespace(held_after_close=[0], held_after_lift=[])) == "lift"
+    assert _stage(SimpleNamespace(held_after_close=[0], held_after_lift=[0])) == "carry"
+    assert _stage(SimpleNamespace(held_after_close=[], held_after_lift=[])) is None

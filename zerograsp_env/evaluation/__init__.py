@@ -17,6 +17,8 @@ One module per stage (each command builds its options from its config dataclass 
   McNemar tests;
 * :mod:`.graspability`: which objects a verified label grasp can pick (privileged;
   ``zerograsp-graspability``);
+* :mod:`.grasp_truth`: the true surface between the pads of a grasp (privileged; the failure
+  diagnoses of ``examples/``);
 * :mod:`.grasp_ap_metric`: GraspNet-style grasp AP of ranked grasps against true models;
 * :mod:`.grasp_ap`: that AP for registered policies on dataset scenes (``zerograsp-grasp-ap``);
 * :mod:`.reconstruction`: reconstruction metrics of the networks on dataset scenes
