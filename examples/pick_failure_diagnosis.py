@@ -10,11 +10,12 @@ force-closure quality ``min(n_L . y, -n_R . y)``, the span between the contacts 
 from the fingertips. For policies that report reconstructions (``zerograsp``) it measures the
 same quality on the policy's reconstruction of its target, the estimate the policy ranked by.
 
-On 40 scenes of the packed training objects (seed 1000, 2026-12-25; docs/results.md) 32 of
-``zerograsp``'s 176 attempts were fallbacks (7 succeeded): boxes lying flat whose footprint is
-wider than the 80 mm opening on both sides, which no parallel-jaw grasp from above can hold.
-Grasps whose reconstructed contact quality was below 0.64 (outside the pads' friction cone,
-mu = 1.2) succeeded 5 of 16 times, the others 91 %. Run::
+On 40 scenes of the packed training objects (seed 1000, 2026-12-25, ``zerograsp`` with
+``contact_quality_power=1``, the default then; docs/results.md) 32 of its 176 attempts were
+fallbacks (7 succeeded): boxes lying flat whose footprint is wider than the 80 mm opening on
+both sides, which no parallel-jaw grasp from above can hold. Grasps whose reconstructed contact
+quality was below 0.64 (outside the pads' friction cone, mu = 1.2) succeeded 5 of 16 times, the
+others 91 %. Run::
 
     python examples/pick_failure_diagnosis.py --policy zerograsp \\
         --object-dir DIR/clutter-objects/packed/train --seed 1000 --scenes 40 --json pick.json

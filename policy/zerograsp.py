@@ -17,8 +17,8 @@ in; ranked grasps and per-object reconstructions out; nothing else is read):
    closing axis turned, by at most 20 deg about the approach, onto the contacts' normals:
    ``refinement.max_align_rad``), then
    ``extra_depth_m`` deeper along the approach, and the contacts' force-closure quality from
-   the reconstructed normals, which multiplies the score (below ``refinement.min_quality``:
-   rejected) (:mod:`policy.contact_refinement`; all off in ``zerograsp-no-refine``);
+   the reconstructed normals, whose fourth power (``contact_quality_power``) multiplies the score
+   (below ``refinement.min_quality``: rejected) (:mod:`policy.contact_refinement`; all off in ``zerograsp-no-refine``);
 5. **collision detection** of the Panda hand's boxes (:mod:`zerograsp_env.hand`)
    against the reconstruction of every object plus every ``observed_stride``-th observed
    point, and the table plane; fewer than 10 points between the fingers = empty
@@ -318,7 +318,7 @@ class ZeroGraspPolicy:
                                 cfg.refinement, object_normals=normals if cfg.contact_quality else None)
             cand.positions_m, cand.widths_m = ref.positions_m, ref.widths_m
             if cfg.contact_quality:
-                cand.scores = cand.scores * np.clip(np.nan_to_num(ref.quality, nan=0.0), 0.0, 1.0)
+                cand.scores = cand.scores * np.clip(np.nan_to_num(ref.quality, nan=0.0), 0.0, 1.0) ** cfg.contact_quality_power
             for reason in ("empty", "too_wide", "not_antipodal"):
                 reject(cand, ref.reason == reason, reason)
             cand = cand.subset(ref.valid)

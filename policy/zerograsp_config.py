@@ -42,15 +42,15 @@ class ZeroGraspConfig:
             checks, against 45 with 64 (precision@1 0.59 against 0.41). The clutter-removal
             development rounds were level (+0.5 / -1.0 GSR points), and each decision took 0.04 s
             longer, so the default stays at 64.
-        contact_quality: Multiply the score by the contacts' force-closure quality from the
-            reconstructed normals and reject grasps below ``refinement.min_quality`` (a
-            hand-made factor beyond the network; off in ``zerograsp-network-only``).
-        extra_depth_m: After the contact refinement, the TCP goes this much deeper along the
-            approach (with ``refine``). The refinement centres the pads on the contacts' mean
-            depth; on a box's rim or a can's lid that leaves only the pads' tips on the object,
-            and such grasps close empty (measured: their pads' true contact normals lie 50-65
-            deg off the closing axis, against 15-25 deg for successes). The collision
-            back-offs take the TCP back where the hand would meet the table or a neighbour.
+        contact_quality: Multiply the score by the contacts' force-closure quality ``q`` from
+            the reconstructed normals, raised to ``contact_quality_power``, and reject grasps
+            below ``refinement.min_quality`` (a hand-made factor beyond the network; off in
+            ``zerograsp-network-only``).
+        contact_quality_power: ``k`` of the factor ``q ** k`` (0: rejection only). On the dev
+            rounds of 2026-12-25 (fourth session; 100 per scene type, train objects), against
+            ``k = 1``: ``k = 4`` gave +3.0 GSR points [+0.9, +5.3] (p 0.003) on packed and -0.3
+            (p 0.75) on pile, DR +1.9 / -1.2 (p 0.20 / 0.20); ``k = 2`` gave +1.2 / +0.6 (p 0.15 /
+            0.37); ``k = 16`` lost pile DR (-4.2, p 0.018).
         min_score: Decoded grasps scoring below this are dropped.
         observed_stride: Every n-th observed point joins the reconstruction as obstacle.
         collision_backoffs_m: TCP offsets back along the approach tried, in order, for a
@@ -98,6 +98,7 @@ class ZeroGraspConfig:
     min_object_pixels: int = 50
     grasps_per_object: int = 64
     contact_quality: bool = True
+    contact_quality_power: float = 4.0
     extra_depth_m: float = 0.01
     min_score: float = 0.0
     observed_stride: int = 5
@@ -131,6 +132,8 @@ class ZeroGraspConfig:
         for name in ("stability_weight", "repeat_penalty"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ZeroGraspError(f"{name} must lie in [0, 1], found {getattr(self, name)}")
+        if self.contact_quality_power < 0:
+            raise ZeroGraspError(f"contact_quality_power must be >= 0, found {self.contact_quality_power}")
         if self.full_overlap_m < 0:
             raise ZeroGraspError(f"full_overlap_m must be >= 0, found {self.full_overlap_m}")
         if self.backoff_penalty_per_m < 0:

@@ -195,10 +195,11 @@ def test_alignment_turns_the_closing_axis_onto_the_box_faces(stub_policy, monkey
     monkeypatch.setitem(GRASPS, "good", _grasp_point([0.5, 0.0, 0.03], DOWN, turned, 0.04, 0.90))
     obs = _obs()
     cfg = ContactRefinementConfig(max_align_rad=np.radians(20) if align else 0.0)
-    pred = stub_policy(num_shape_samples=0, refinement=cfg).predict(obs["rgb"], obs["depth"], K, T_CAM,
-                                                                   obs["segmentation"])
+    # power 1: with the default fourth power the unturned grasp's 0.90 x 0.966^4 falls below "dup"'s 0.85
+    pred = stub_policy(num_shape_samples=0, refinement=cfg, contact_quality_power=1.0).predict(
+        obs["rgb"], obs["depth"], K, T_CAM, obs["segmentation"])
     g = pred.grasps[0]
-    assert g.approach_world @ DOWN == pytest.approx(1.0)
+    assert _which(g) == "good" and g.approach_world @ DOWN == pytest.approx(1.0)
     off_deg = np.degrees(np.arccos(min(1.0, abs(g.closing_world @ [0.0, 1.0, 0.0]))))
     assert off_deg == (pytest.approx(0.0, abs=1.0) if align else pytest.approx(15.0, abs=1.0))
 
@@ -496,3 +497,35 @@ def test_a_depth_scale_error_is_removed_on_the_table_before_the_network(stub_pol
         assert error_m < 1e-3
     else:
         assert error_m > 0.01  # 3 % of 0.45-0.5 m
+
+
+class _TiltedGraspNet(StubNet):
+    """Box A with one top-down grasp whose closing axis is turned 25 deg about the approach: its
+    pads sit near two vertical edges, so the contacts' quality is below 1."""
+
+    def predict_samples(self, batch, num_samples, generator=None, with_mean=False):
+        turn = np.radians(25.0)
+        tilted = _grasp_point([0.5, 0.0, 0.03], DOWN, [np.sin(turn), np.cos(turn), 0.0], 0.04, 0.9)
+        return [[[_prediction(BOX_A, [tilted], 0, self.surface), _prediction(BOX_B, [], 1, self.surface)]]]
+
+
+def test_the_contact_quality_multiplies_the_score_to_its_power(sample_box_surface):
+    """score x q ** k: the same grasp scores b, b q and b q^2 with k = 0, 1, 2 (q < 1 measured on
+    the reconstruction's normals); the default is k = 4; a negative power raises."""
+    assert ZeroGraspConfig().contact_quality_power == 4.0
+    obs = _obs()
+    scores = []
+    for k in (0.0, 1.0, 2.0):
+        cfg = dataclasses.replace(ZeroGraspConfig(), min_score=0.01, extra_depth_m=0.0, collision="none",
+                                  num_shape_samples=0, contact_quality_power=k,
+                                  refinement=dataclasses.replace(ZeroGraspConfig().refinement, max_align_rad=0.0))
+        pred = ZeroGraspPolicy(cfg, model=_TiltedGraspNet(sample_box_surface)).predict(
+            obs["rgb"], obs["depth"], K, T_CAM, obs["segmentation"])
+        assert len(pred.grasps) == 1
+        scores.append(pred.grasps[0].score)
+    b, bq, bq2 = scores
+    q = bq / b
+    assert 0.5 < q < 0.97, "the tilted pads should measure a quality below 1"
+    assert bq2 == pytest.approx(b * q * q, rel=1e-6)
+    with pytest.raises(ZeroGraspError, match="contact_quality_power"):
+        ZeroGraspConfig(contact_quality_power=-1.0)
