@@ -58,8 +58,10 @@ class ContactRefinementConfig:
             the hand opens to ``MAX_OPENING_M`` (8 cm), so 0.074 leaves 3 mm a side, as
             ``geometric`` does.
         min_points: Fewer slab points than this: ``empty`` (the paper's 10-point rule).
-        min_quality: Contact quality below this: ``not_antipodal`` (cos(atan(0.5)) = 0.89 is
-            force closure at friction 0.5; with normals only).
+        min_quality: Contact quality below this: ``not_antipodal`` (with normals only). 0.5 is
+            60 deg off the closing axis; the pads' friction cone (mu = 1.2) ends at 0.64. On the
+            arm cell's dev scenes (2026-12-25) 0.64 and 0.75 lost objects (-1.4 / -4.2 points):
+            objects whose only grasps are poor then get the fallback grasp instead.
         max_side_shift_m: Largest move of the TCP along the pads' face normal z (0 = off). The
             object's points between the fingers within ``side_window_m`` of the TCP along z
             give its extent there; the TCP moves to the middle of it before the contacts are
