@@ -17,8 +17,9 @@ in; ranked grasps and per-object reconstructions out; nothing else is read):
    closing axis turned, by at most 20 deg about the approach, onto the contacts' normals:
    ``refinement.max_align_rad``), then
    ``extra_depth_m`` deeper along the approach, and the contacts' force-closure quality from
-   the reconstructed normals, whose fourth power (``contact_quality_power``) multiplies the score
-   (below ``refinement.min_quality``: rejected) (:mod:`policy.contact_refinement`; all off in ``zerograsp-no-refine``);
+   the reconstructed normals, whose fourth power (``contact_quality_power``) multiplies the
+   score (below ``refinement.min_quality``: rejected) (:mod:`policy.contact_refinement`; all off
+   in ``zerograsp-no-refine``);
 5. **collision detection** of the Panda hand's boxes (:mod:`zerograsp_env.hand`)
    against the reconstruction of every object plus every ``observed_stride``-th observed
    point, and the table plane; fewer than 10 points between the fingers = empty

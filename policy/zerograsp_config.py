@@ -51,6 +51,12 @@ class ZeroGraspConfig:
             ``k = 1``: ``k = 4`` gave +3.0 GSR points [+0.9, +5.3] (p 0.003) on packed and -0.3
             (p 0.75) on pile, DR +1.9 / -1.2 (p 0.20 / 0.20); ``k = 2`` gave +1.2 / +0.6 (p 0.15 /
             0.37); ``k = 16`` lost pile DR (-4.2, p 0.018).
+        extra_depth_m: After the contact refinement, the TCP goes this much deeper along the
+            approach (with ``refine``). The refinement centres the pads on the contacts' mean
+            depth; on a box's rim or a can's lid that leaves only the pads' tips on the object,
+            and such grasps close empty (measured: their pads' true contact normals lie 50-65
+            deg off the closing axis, against 15-25 deg for successes). The collision
+            back-offs take the TCP back where the hand would meet the table or a neighbour.
         min_score: Decoded grasps scoring below this are dropped.
         observed_stride: Every n-th observed point joins the reconstruction as obstacle.
         collision_backoffs_m: TCP offsets back along the approach tried, in order, for a
