@@ -75,12 +75,16 @@ def points_between(grasp: Grasp, points_world_m: np.ndarray) -> int:
     return int(res.points_between_fingers[0])
 
 
+#: :func:`policy.contact_refinement.refine_grasps` as a measurement only: the grasp's own slab
+#: (no gap beyond the opening, no depth or side shift, no turn, no width limit).
+_MEASURE = ContactRefinementConfig(min_gap_m=0.0, max_gap_m=0.0, max_depth_shift_m=0.0, max_side_shift_m=0.0,
+                                   max_align_rad=0.0, max_span_m=np.inf)
+
+
 def _refine_in_place(grasp: Grasp, points_world_m: np.ndarray, normals_world: np.ndarray | None, width_m: float):
     """The contact refinement as a measurement only: the grasp's own slab at ``width_m``."""
-    measure = ContactRefinementConfig(min_gap_m=0.0, max_gap_m=0.0, max_depth_shift_m=0.0, max_side_shift_m=0.0,
-                                      max_align_rad=0.0, max_span_m=np.inf)
     return refine_grasps(grasp.position_world_m[None], grasp.rotation_world[None], [width_m],
-                         np.asarray(points_world_m, dtype=float).reshape(-1, 3), config=measure,
+                         np.asarray(points_world_m, dtype=float).reshape(-1, 3), config=_MEASURE,
                          object_normals=normals_world)
 
 
