@@ -40,7 +40,12 @@ from zerograsp_env.evaluation.clutter_removal import round_seed
 from zerograsp_env.evaluation.grasp_truth import (TrueSurfaces, column, contact_quality, pad_overlap, points_between,
                                                   success_by_band)
 from zerograsp_env.grasp import Grasp
+from zerograsp_env.hand import MAX_OPENING_M
+from zerograsp_env.hand_execution import FloatingHandConfig
 from zerograsp_env.policies import decide, is_privileged, make_policy
+
+#: The protocol's success check: the fingers must stay open wider than this [m] (10 % of 80 mm).
+SUCCESS_OPENING_M = FloatingHandConfig().success_opening_fraction * MAX_OPENING_M
 
 
 def diagnose(policy_name: str, scene: str, object_dir: str | None, seed: int, rounds: int) -> list[dict]:
@@ -52,7 +57,10 @@ def diagnose(policy_name: str, scene: str, object_dir: str | None, seed: int, ro
     and :func:`~zerograsp_env.evaluation.grasp_truth.pad_overlap` of the attempted object's true
     surface) and, where the policy reports reconstructions, on its target: ``recon_between``
     (reconstructed points between the pads), ``recon_overlap_m``, ``recon_quality`` (the same
-    measures on the reconstruction) and ``observed_between`` (observed points between the pads)."""
+    measures on the reconstruction) and ``observed_between`` (observed points between the pads);
+    from the execution, ``stopped_at_contact`` (the approach stopped at the hand's first contact,
+    short of the grasp) and ``final_opening_m`` (the fingers' opening at the success check: a
+    grasp that closes below :data:`SUCCESS_OPENING_M` fails even with the object held)."""
     env = gym.make("ZeroGraspClutterRemoval-v0", scene=scene, object_dir=object_dir, robot="hand")
     policy = make_policy(policy_name)
     surfaces = TrueSurfaces()
@@ -86,7 +94,7 @@ def diagnose(policy_name: str, scene: str, object_dir: str | None, seed: int, ro
                                 observed = points_between(grasp, rec["observed_world_m"])
                 obs, _, terminated, truncated, info = env.step(d.action)
                 done = terminated or truncated
-                a = info["attempt"]
+                a, execution = info["attempt"], env.unwrapped.last_execution
                 if a is None or grasp is None:
                     continue
                 most = max(counts, key=counts.get) if counts else None
@@ -99,6 +107,8 @@ def diagnose(policy_name: str, scene: str, object_dir: str | None, seed: int, ro
                     "true_overlap_m": overlap.get(a["object"]), "recon_overlap_m": recon_overlap,
                     "recon_quality": recon_quality, "observed_between": observed,
                     "fallback": bool((d.output.debug or {}).get("fallback")),
+                    "stopped_at_contact": execution is not None and not execution.reached_grasp,
+                    "final_opening_m": None if execution is None else float(execution.opening_m),
                 })
     finally:
         env.close()
@@ -116,6 +126,15 @@ def summary(rows: list[dict]) -> str:
         t = np.array([g["true_between"] for g in group])
         lines.append(f"{outcome:12s} {len(group):6d} {np.mean(t == 0):6.2f} {np.mean(t < 50):6.2f} "
                      f"{np.mean(t < 200):6.2f} {np.median(t):7.0f}")
+    empty = [r for r in rows if r["reason"] == "empty_grasp"]
+    if empty:
+        fallback = [r for r in empty if r["fallback"]]
+        stopped = [r for r in empty if not r["fallback"] and r["stopped_at_contact"]]
+        closed = [r for r in empty if not r["fallback"] and not r["stopped_at_contact"]]
+        on_something = sum((r["final_opening_m"] or 0.0) > 0.001 for r in closed)
+        lines.append(f"empty grasps: {len(empty)}: {len(fallback)} fallbacks, {len(stopped)} stopped at a contact, "
+                     f"{len(closed)} reached the grasp; of those {on_something} closed on something below the "
+                     f"{1000 * SUCCESS_OPENING_M:.0f} mm success opening, {len(closed) - on_something} on nothing")
     q, v, est = (column(rows, k) for k in ("true_quality", "true_overlap_m", "recon_overlap_m"))
     ok = np.array([r["success"] for r in rows])
     lines.append("success by the true contacts' quality min(n_L . y, -n_R . y):")

@@ -331,7 +331,7 @@ def test_custom_policy_example_runs_in_zerograsp_evaluate(examples_on_path, tmp_
 
 # ------------------------------------------------------- examples/empty_grasp_diagnosis.py
 def test_empty_grasp_diagnosis_finds_the_object_between_the_pads_of_every_success(examples_on_path):
-    from empty_grasp_diagnosis import diagnose, summary
+    from empty_grasp_diagnosis import SUCCESS_OPENING_M, diagnose, summary
 
     rows = diagnose("oracle", "packed", None, seed=0, rounds=1)
     sys.modules.pop("empty_grasp_diagnosis", None)
@@ -344,7 +344,14 @@ def test_empty_grasp_diagnosis_finds_the_object_between_the_pads_of_every_succes
                and r["observed_between"] is None for r in rows)  # no reconstruction
     # the oracle closes on its object: some of it lies between the fingers, within their length
     assert all(0.0 < r["true_overlap_m"] <= 0.0542 for r in ok)
+    # the execution's record: a success held the fingers open beyond the protocol's threshold
+    assert SUCCESS_OPENING_M == pytest.approx(0.008)
+    assert all(r["final_opening_m"] > SUCCESS_OPENING_M for r in ok)
+    assert all(isinstance(r["stopped_at_contact"], bool) for r in rows)
     assert "success" in summary(rows) and "from their tips" in summary(rows)
+    empty = dict(rows[0], success=False, reason="empty_grasp", fallback=False, stopped_at_contact=False,
+                 final_opening_m=0.006)
+    assert "1 reached the grasp; of those 1 closed on something below the 8 mm" in summary([empty])
 
 
 # ------------------------------------------------------- examples/pick_failure_diagnosis.py
