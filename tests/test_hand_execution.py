@@ -17,22 +17,25 @@ BOX_M = 0.05
 FAR = (0.3, 0.3, BOX_M / 2)  # where the second box stays when not in use
 
 
-def _box_asset(name: str, size_m: float = BOX_M, density: float = 1000.0) -> ObjectAsset:
-    """A cube object built directly (its single hull is the cube; no decomposition)."""
-    mesh = trimesh.creation.box([size_m] * 3)
+def _box_asset(name: str, size_m: float | tuple = BOX_M, density: float = 1000.0) -> ObjectAsset:
+    """A box object built directly (its single hull is the box; no decomposition); ``size_m``:
+    the cube's edge, or the (3,) extents along the object's x, y, z."""
+    extents = np.broadcast_to(np.asarray(size_m, dtype=float), (3,))
+    mesh = trimesh.creation.box(extents)
 
     def ro(a):
         a.setflags(write=False)
         return a
 
-    mass = density * size_m**3
+    mass = density * float(np.prod(extents))
+    sq = extents**2
     return ObjectAsset(
         name=name,
         vertices_m=ro(np.array(mesh.vertices, dtype=float)),
         faces=ro(np.array(mesh.faces, dtype=np.int32)),
         hulls_m=(ro(np.array(mesh.vertices, dtype=float)),),
         mass_kg=mass,
-        inertia_kg_m2=ro(np.eye(3) * mass * size_m**2 / 6.0),
+        inertia_kg_m2=ro(np.diag([sq[1] + sq[2], sq[0] + sq[2], sq[0] + sq[1]]) * mass / 12.0),
         rgba=ro(np.array([0.8, 0.2, 0.2, 1.0])),
         source=f"test:{name}",
     )
@@ -137,6 +140,23 @@ def test_top_down_grasp_lifts_the_box(top_down_success):
     np.testing.assert_allclose(lift, [0.0, 0.0, 0.10], atol=0.005)
     np.testing.assert_allclose(sim.tcp_pose()[:3, 3], [0.0, 0.0, BOX_M / 2 + 0.10], atol=0.005)
     np.testing.assert_allclose(result.retreat_direction, [0, 0, 1], atol=1e-12)
+
+
+def test_pads_hold_a_light_thin_box_at_its_thickness():
+    # a 14 mm x 5 cm x 5 cm box of 300 kg/m^3 (10.5 g) standing on edge, grasped across its
+    # thickness: the 70 N squeeze must not push the pads millimetres into it. With MuJoCo's
+    # default contact impedance they sank ~3 mm on each side and the fingers closed to 7.8 mm,
+    # under the protocol's 8 mm success opening, with the box lifted between them.
+    thickness = 0.014
+    sim = FloatingHandSimulation([_box_asset("slab", (0.05, thickness, 0.05), density=300.0), _box_asset("b")])
+    sim.set_object_pose(0, [0.0, 0.0, 0.025], [1, 0, 0, 0])
+    sim.set_object_pose(1, FAR, [1, 0, 0, 0])
+    sim.step(100)
+    start = sim.object_position(0)
+    result = FloatingHandExecutor().execute(sim, _tilted_grasp([0.0, 0.0, 0.025], 0.0, width=0.03))
+    assert result.success and result.grasped_object == 0
+    assert thickness - 0.0015 <= result.opening_m <= thickness + 0.0005
+    assert sim.object_position(0)[2] - start[2] > 0.08
 
 
 def test_approach_into_a_second_box_aborts_without_allow_contact(top_down_success):

@@ -124,6 +124,10 @@ def configure_panda_hand(spec: mujoco.MjSpec) -> None:
         pad.friction = _PAD_FRICTION
         pad.priority = 1  # pad friction wins over the object's
         pad.solref = np.array([0.004, 1.0])  # stiff rubber: little penetration at 70 N
+        # impedance 0.99 (MuJoCo's default 0.9-0.95): at 70 N the pads sank about 3 mm into light
+        # objects on each side, so a 14 mm box was held at 7.8 mm, under the protocol's 8 mm
+        # success opening; with 0.99 they sink about 0.6 mm
+        pad.solimp = np.array([0.99, 0.99, 0.001, 0.5, 2.0])
         pad.name = f"{finger}_pad"
 
     j1, j2 = FINGER_JOINT_NAMES
