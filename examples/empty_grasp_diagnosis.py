@@ -40,12 +40,11 @@ from zerograsp_env.evaluation.clutter_removal import round_seed
 from zerograsp_env.evaluation.grasp_truth import (TrueSurfaces, column, contact_quality, pad_overlap, points_between,
                                                   success_by_band)
 from zerograsp_env.grasp import Grasp
-from zerograsp_env.hand import MAX_OPENING_M
 from zerograsp_env.hand_execution import FloatingHandConfig
 from zerograsp_env.policies import decide, is_privileged, make_policy
 
 #: The protocol's success check: the fingers must stay open wider than this [m] (10 % of 80 mm).
-SUCCESS_OPENING_M = FloatingHandConfig().success_opening_fraction * MAX_OPENING_M
+SUCCESS_OPENING_M = FloatingHandConfig().success_opening_m
 
 
 def diagnose(policy_name: str, scene: str, object_dir: str | None, seed: int, rounds: int) -> list[dict]:

@@ -199,6 +199,11 @@ class FloatingHandConfig:
     shake_time_s: float = 0.25
     record_every_s: float = ExecutionConfig.record_every_s
 
+    @property
+    def success_opening_m(self) -> float:
+        """The opening [m] the fingers must stay above for a success (8 mm by default)."""
+        return self.success_opening_fraction * MAX_OPENING_M
+
     def __post_init__(self) -> None:
         if self.shake_angle_deg < 0.0 or self.shake_swings < 0 or not self.shake_time_s > 0.0:
             raise ZeroGraspError(
@@ -297,7 +302,7 @@ class FloatingHandExecutor:
 
         # ---- 3. close, squeeze
         self._close()
-        threshold = cfg.success_opening_fraction * MAX_OPENING_M
+        threshold = cfg.success_opening_m
         if sim.finger_opening_m > threshold:
             res.held_after_close = sorted(sim.finger_object_contacts())
 
