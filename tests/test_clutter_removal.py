@@ -260,6 +260,14 @@ def test_existing_result_is_reused(serial_run, monkeypatch):
     monkeypatch.setattr(policies, "policy_fingerprint", lambda name: "other-settings")
     with pytest.raises(AssertionError, match="reused"):
         cr.clutter_removal(cfg, progress=False)
+    monkeypatch.undo()
+    monkeypatch.setattr(cr, "run_policy", no_run)
+    # nor the same policy in a cell with other physics (the pads' impedance changed once)
+    import zerograsp_env.physics_fingerprint as physics
+
+    monkeypatch.setattr(physics, "physics_fingerprint", lambda robot: "other-physics")
+    with pytest.raises(AssertionError, match="reused"):
+        cr.clutter_removal(cfg, progress=False)
 
 
 def test_interrupted_run_resumes_from_the_checkpoint(serial_run, tmp_path, monkeypatch):

@@ -17,7 +17,8 @@ This package is the bottom layer and imports no policy. One module per stage:
   :mod:`.reachability`, :mod:`.grasp` (action and GraspNet conventions);
 * the envs: :mod:`.protocol` (the paper's robot protocol and the clutter-removal round),
   :mod:`.pick_v0`, :mod:`.clutter_removal_v0` (+ :mod:`.clutter_removal_scenes`, :mod:`.hand_robot`,
-  :mod:`.hand_execution`, :mod:`.urdf_objects`);
+  :mod:`.hand_execution`, :mod:`.urdf_objects`), :mod:`.physics_fingerprint` (a hash of the
+  cell's physics that results and datasets are keyed on);
 * the policy interface: :mod:`.policies` (Policy, PolicyOutput, the entry-point registry);
 * recordings: :mod:`.recording`, :mod:`.recording_attempt`, :mod:`.drawing`;
 * shared tools: :mod:`.cache` (content-hash cache, atomic writes), :mod:`.parallel` (the task

@@ -32,6 +32,7 @@ import numpy as np
 from zerograsp_env.cli import add_config_arguments, command, config_from_args, config_parser
 from zerograsp_env.errors import PhysicsError, ZeroGraspError
 from zerograsp_env.parallel import BACKENDS, run_tasks
+from zerograsp_env.physics_fingerprint import physics_fingerprint
 
 from .executed_labels import OUTCOMES, ExecutedLabelConfig
 from .library import LibraryConfig
@@ -189,6 +190,7 @@ def generate(
     root = Path(out)
     manifest = Manifest(root)
     manifest.check_config(config.as_dict())
+    manifest.check_physics(physics_fingerprint("hand"))
     objects = _object_set(config.object_set)
     t0 = time.perf_counter()
 

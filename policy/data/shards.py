@@ -80,6 +80,27 @@ class Manifest:
                 "use another --out directory or the same settings to resume"
             )
 
+    def check_physics(self, fingerprint: str) -> None:
+        """Store the cell's :func:`~zerograsp_env.physics_fingerprint.physics_fingerprint` in a new
+        set; a set with shards is resumed only by the same physics (labels executed in another cell
+        would be mixed in). A set with shards but no fingerprint was written before fingerprints were
+        recorded, so its physics is unknown: it is refused too."""
+        from zerograsp_env.errors import ZeroGraspError
+
+        old = self.data.get("physics")
+        if old == fingerprint:
+            return
+        has_shards = any(self.data.get("shards", {}).values())
+        if old is None and not has_shards:
+            self.data["physics"] = fingerprint
+            self.save()
+            return
+        found = "no physics fingerprint (written before they were recorded)" if old is None else f"physics {old}"
+        raise ZeroGraspError(
+            f"{self.path} has {found}, but this cell's physics is {fingerprint}: its labels were executed "
+            "in another cell; generate into another --out directory"
+        )
+
     def add_shard(self, split: str, name: str, info: dict) -> None:
         """Record a finished shard (idempotent).
 

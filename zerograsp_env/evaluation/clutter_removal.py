@@ -16,8 +16,8 @@ reseeded every round) between rounds, so the results do not depend on ``--worker
 (also ``python -m zerograsp_env.evaluation.clutter_removal``).
 
 Outputs under ``--out``: ``<policy>.json`` per policy (:func:`summarize_rounds`, with the
-``config`` it was run with, the policy's settings and weights fingerprint included; an
-existing file with the same config is reused unless ``--force``;
+``config`` it was run with, the policy's settings and weights fingerprint and the cell's
+physics fingerprint included; an existing file with the same config is reused unless ``--force``;
 while a policy runs, its finished rounds are kept in ``<policy>.partial.json`` so an interrupted
 run resumes where it stopped), ``clutter_removal.json`` (every policy and the pairwise tests),
 ``clutter_removal.md`` (the measured table beside GIGA's published Table I) and
@@ -515,8 +515,10 @@ def summarize_rounds(records: list[dict], seeds=None) -> dict:
 # ------------------------------------------------------------------- running
 def _run_key(cfg: ClutterRemovalConfig, policy: str, weights_sha256: str | None) -> dict:
     """What a policy's result depends on (JSON-normalised, so a loaded file compares equal),
-    the policy's settings and weights included (:func:`~zerograsp_env.policies.policy_fingerprint`);
+    the policy's settings and weights included (:func:`~zerograsp_env.policies.policy_fingerprint`)
+    and the cell's physics (:func:`~zerograsp_env.physics_fingerprint.physics_fingerprint`);
     not workers, backend, address, out or force, which do not change the results."""
+    from zerograsp_env.physics_fingerprint import physics_fingerprint
     from zerograsp_env.policies import policy_fingerprint
 
     key = {
@@ -535,6 +537,7 @@ def _run_key(cfg: ClutterRemovalConfig, policy: str, weights_sha256: str | None)
         "threads": cfg.threads,
         "vgn_weights_sha256": weights_sha256,
         "policy_settings": policy_fingerprint(policy),
+        "physics": physics_fingerprint(cfg.robot),
     }
     return json.loads(json.dumps(key))
 

@@ -328,11 +328,14 @@ def evaluate(cfg: EvalConfig, workers: int | None = None, record: str | None = N
 def run_settings(cfg: EvalConfig) -> dict:
     """Everything that decides a run's results, JSON-normalised (``workers`` does not: a loaded
     file compares equal), with the policy's settings and weights
-    (:func:`~zerograsp_env.policies.policy_fingerprint`)."""
+    (:func:`~zerograsp_env.policies.policy_fingerprint`) and the cell's physics
+    (:func:`~zerograsp_env.physics_fingerprint.physics_fingerprint`)."""
+    from zerograsp_env.physics_fingerprint import physics_fingerprint
     from zerograsp_env.policies import policy_fingerprint
 
     settings = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "workers"}
     settings["policy_settings"] = policy_fingerprint(cfg.policy)
+    settings["physics"] = physics_fingerprint(cfg.robot)
     return json.loads(json.dumps(settings))
 
 

@@ -40,6 +40,7 @@ from policy.data.library import LibraryConfig
 from policy.data.scenes import grasp_set_from_record
 
 from ..cache import atomic_write_bytes
+from ..clutter_removal_v0 import ROBOTS
 from ..cli import command, config_from_args, config_parser
 from ..errors import PhysicsError, ZeroGraspError
 from .statistics import bootstrap_ci
@@ -55,9 +56,6 @@ __all__ = [
     "place_scene",
     "scene_asset_loader",
 ]
-
-#: Robots the labels are executed with.
-ROBOTS = ("hand", "panda")
 
 
 @dataclass(frozen=True)
