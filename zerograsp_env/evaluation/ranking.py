@@ -494,7 +494,7 @@ def plot_reliability(result: dict, path: str | Path) -> Path:
     ax.set_title(f"Reliability: top-{result['top_k']} grasps per object, {result['scenes']} {result['split']} "
                  f"scenes\n({how}; numbers = grasps per bin)", fontsize=9)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="upper left")
+    ax.legend(fontsize=8, loc="best")
     fig.tight_layout()
     return write_figure(path, fig)
 
