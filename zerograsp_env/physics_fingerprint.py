@@ -6,7 +6,7 @@ changes (as the pads' impedance did in commit 7b73c12), results computed before 
 not be reused as if they were current. :func:`physics_fingerprint` hashes what decides the
 outcome of a grasp in the cell, for one robot:
 
-* the compiled model of the empty cell around that robot, with one reference box object: the
+* the compiled model of the empty cell around that robot, with one built-in box: the
   physics options (timestep, integrator, cone, impratio ...) and the contact, joint, actuator,
   tendon, equality and inertial parameters of every element, rounded to 6 significant digits
   (so that the last bits of mesh-derived inertias do not make two hosts differ);
@@ -30,17 +30,20 @@ import json
 
 import mujoco
 import numpy as np
-import trimesh
 
-from .errors import ZeroGraspError
+from .builtin_objects import builtin_object_asset
 from .clutter_removal_v0 import ROBOTS
+from .errors import ZeroGraspError
 from .executor import ExecutionConfig
 from .hand_execution import FloatingHandConfig
 from .hand_robot import build_hand_scene_spec
-from .objects import ObjectAsset
 from .scene import CellLayout, build_cell_spec
 
 __all__ = ["physics_fingerprint", "physics_summary"]
+
+#: The built-in object the cell is compiled with: it carries the objects' contact parameters
+#: (friction, condim, solver settings of :func:`~zerograsp_env.scene.build_cell_spec`) into the hash.
+_REFERENCE_OBJECT = "box_4x6x10cm"
 
 _OPTION_FIELDS = ("timestep", "integrator", "cone", "jacobian", "solver", "iterations", "tolerance",
                   "ls_iterations", "noslip_iterations", "impratio", "gravity", "o_margin", "disableflags",
@@ -54,17 +57,6 @@ _MODEL_FIELDS = (
     "actuator_gainprm", "actuator_biasprm", "actuator_forcerange", "actuator_ctrlrange",
     "tendon_solref_lim", "tendon_solimp_lim", "eq_type", "eq_solref", "eq_solimp",
 )
-
-
-def _reference_box() -> ObjectAsset:
-    """A 5 x 4 x 3 cm, 50 g box: carries the objects' contact parameters into the hash."""
-    mesh = trimesh.creation.box(extents=(0.05, 0.04, 0.03))
-    mass = 0.05
-    inertia = np.asarray(mesh.moment_inertia, dtype=float) * (mass / mesh.volume)
-    return ObjectAsset(name="reference_box", vertices_m=np.asarray(mesh.vertices, dtype=float),
-                       faces=np.asarray(mesh.faces, dtype=np.int32), hulls_m=(np.asarray(mesh.vertices, dtype=float),),
-                       mass_kg=mass, inertia_kg_m2=inertia, rgba=np.array([0.5, 0.5, 0.5, 1.0]),
-                       source="builtin:reference_box")
 
 
 def _rounded(values) -> list:
@@ -82,7 +74,7 @@ def physics_summary(robot: str) -> dict:
     """
     if robot not in ROBOTS:
         raise ZeroGraspError(f"robot must be one of {list(ROBOTS)}, got {robot!r}")
-    objects = [_reference_box()]
+    objects = [builtin_object_asset(_REFERENCE_OBJECT)]
     if robot == "hand":
         spec, executor = build_hand_scene_spec(objects), FloatingHandConfig()
     else:
